@@ -1,0 +1,89 @@
+"""In-memory textured model: triangle meshes grouped by material, textures as arrays.
+
+Conventions every loader produces and every consumer (renderer, distortions) relies on:
+
+- ``Mesh.positions`` are in model space with node transforms already applied (float32).
+- ``Mesh.uvs`` follow the OBJ/OpenGL convention: (0, 0) is the bottom-left corner of the
+  texture image, v grows upward. glTF loaders convert with v' = 1 - v after applying
+  KHR_texture_transform (which is defined in glTF's top-left convention).
+- ``Texture.image`` is (H, W, 4) uint8 RGBA, sRGB-encoded, row 0 is the top row of the image
+  as stored in its file (exactly as Pillow decodes it).
+- ``Material.base_color`` is a linear-space RGBA factor (OBJ ``Kd`` with ``d``, or glTF's
+  baseColorFactor) multiplied with the decoded texture.
+- Each mesh is one draw batch with one material; a model never merges textures into an atlas.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Texture:
+    image: np.ndarray
+    """(H, W, 4) uint8 RGBA, sRGB-encoded, row 0 = top of the image file."""
+    source: str
+    """File the pixels came from, or '<file>#image<N>' for images embedded in a GLB."""
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in texels."""
+        return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+@dataclass
+class Material:
+    name: str
+    base_color: np.ndarray = field(default_factory=lambda: np.ones(4, np.float32))
+    """Linear RGBA factor (Kd, d) multiplied with the texture."""
+    texture: Texture | None = None
+    uv_transform: np.ndarray = field(default_factory=lambda: np.eye(3, dtype=np.float32))
+    """3x3 matrix applied to (u, v, 1) in this module's UV convention before sampling."""
+    specular: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
+    """Linear Ks; Blinn-Phong highlights are drawn only where it is non-zero."""
+    shininess: float = 0.0
+    """Blinn-Phong exponent (OBJ Ns)."""
+    texture_missing: str | None = None
+    """Path of a texture the file named but that could not be read (--allow-missing-textures)."""
+
+
+@dataclass
+class Mesh:
+    positions: np.ndarray
+    """(N, 3) float32."""
+    faces: np.ndarray
+    """(M, 3) uint32 triangle indices into positions."""
+    material: int
+    """Index into Model.materials."""
+    uvs: np.ndarray | None = None
+    """(N, 2) float32, OBJ convention (v up)."""
+    normals: np.ndarray | None = None
+    """(N, 3) float32 normals from the file, used only with --normals file."""
+    colors: np.ndarray | None = None
+    """(N, 4) float32 linear vertex colours, multiplied with the material colour."""
+
+
+@dataclass
+class Model:
+    source: Path
+    meshes: list[Mesh]
+    materials: list[Material]
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def vertex_count(self) -> int:
+        return sum(len(m.positions) for m in self.meshes)
+
+    @property
+    def face_count(self) -> int:
+        return sum(len(m.faces) for m in self.meshes)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) array: minimum and maximum corner of the axis-aligned bounding box."""
+        lo = np.min([m.positions.min(axis=0) for m in self.meshes], axis=0)
+        hi = np.max([m.positions.max(axis=0) for m in self.meshes], axis=0)
+        return np.stack([lo, hi]).astype(np.float64)
