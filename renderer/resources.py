@@ -1,20 +1,31 @@
-"""Locate the GLSL shaders and TOML scene presets shipped inside the package."""
+"""Locate the GLSL shaders and TOML scene presets.
+
+A wheel installs ``shaders/`` and ``scenes/`` as ``renderer/shaders`` and ``renderer/scenes``
+(see pyproject.toml); in a source checkout or an editable install they sit beside the package.
+"""
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _data_dir(name: str) -> Path:
+    installed = _PACKAGE_DIR / name
+    if installed.is_dir():
+        return installed
+    return _PACKAGE_DIR.parent / name
 
 
 def shader_source(name: str) -> str:
-    return resources.files("renderer.shaders").joinpath(name).read_text(encoding="utf-8")
+    return (_data_dir("shaders") / name).read_text(encoding="utf-8")
 
 
 def scene_preset_path(name: str) -> Path:
-    """Path of ``scenes/<name>.toml`` as installed with the package."""
-    return Path(str(resources.files("renderer.scenes").joinpath(f"{name}.toml")))
+    """Path of the preset ``scenes/<name>.toml``."""
+    return _data_dir("scenes") / f"{name}.toml"
 
 
 def scene_preset_names() -> list[str]:
-    folder = resources.files("renderer.scenes")
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return sorted(p.stem for p in _data_dir("scenes").glob("*.toml"))

@@ -1,0 +1,47 @@
+"""Geometry preparation shared by every renderer path: normals welded across seams."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import Model
+
+
+def welded_vertex_normals(model: Model) -> list[np.ndarray]:
+    """Area-weighted vertex normals computed from positions only, per mesh of ``model``.
+
+    Vertices are welded by exact position over the whole model before accumulating face
+    normals, so copies of a vertex split by a UV seam or a material boundary receive the same
+    normal and the seam leaves no shading crease. Using positions only (never the file's
+    normals) treats a reference and its distorted versions alike.
+    """
+    positions = np.concatenate([m.positions for m in model.meshes]).astype(np.float64)
+    offsets = np.cumsum([0] + [len(m.positions) for m in model.meshes])
+    faces = np.concatenate([m.faces.astype(np.int64) + offsets[i]
+                            for i, m in enumerate(model.meshes)])
+    _, weld = np.unique(positions, axis=0, return_inverse=True)
+    weld = weld.reshape(-1)
+    corners = positions[faces]
+    # The cross product's length is twice the triangle area: the weighting comes for free.
+    face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    accumulated = np.zeros((weld.max() + 1, 3))
+    for corner in range(3):
+        np.add.at(accumulated, weld[faces[:, corner]], face_normals)
+    length = np.linalg.norm(accumulated, axis=1, keepdims=True)
+    # Isolated or degenerate vertices get an arbitrary but finite normal.
+    accumulated = np.where(length > 0, accumulated / np.maximum(length, 1e-300), [0.0, 0.0, 1.0])
+    normals = accumulated[weld].astype(np.float32)
+    return [normals[offsets[i]:offsets[i + 1]] for i in range(len(model.meshes))]
+
+
+def file_normals(model: Model) -> list[np.ndarray]:
+    """The file's normals where every mesh has them; computed ones for meshes without."""
+    computed: list[np.ndarray] | None = None
+    result = []
+    for i, mesh in enumerate(model.meshes):
+        if mesh.normals is not None and len(mesh.normals) == len(mesh.positions):
+            result.append(mesh.normals.astype(np.float32))
+        else:
+            computed = computed or welded_vertex_normals(model)
+            result.append(computed[i])
+    return result

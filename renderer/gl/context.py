@@ -1,0 +1,148 @@
+"""Headless OpenGL context creation: EGL first (Mesa llvmpipe), OSMesa as fallback.
+
+This module and ``renderer.gl.draw`` are the only places that touch OpenGL.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+from collections import deque
+from dataclasses import dataclass
+
+import moderngl
+
+from ..errors import RendererError
+
+BACKENDS = ("auto", "egl", "osmesa")
+GL_REQUIRED = 330
+
+_EGL_HINT = "EGL: install the Debian packages libegl1 and libgl1-mesa-dri"
+_OSMESA_HINT = "OSMesa: install the Debian package libosmesa6"
+
+
+@dataclass
+class GLContext:
+    ctx: moderngl.Context
+    backend: str
+    renderer: str
+    version: str
+    vendor: str
+    max_texture_size: int
+    max_samples: int
+
+    def describe(self) -> dict[str, object]:
+        return {
+            "backend": self.backend,
+            "renderer": self.renderer,
+            "version": self.version,
+            "vendor": self.vendor,
+            "max_texture_size": self.max_texture_size,
+            "max_samples": self.max_samples,
+        }
+
+    def release(self) -> None:
+        self.ctx.release()
+
+
+def _egl_context() -> moderngl.Context:
+    if not ctypes.util.find_library("EGL"):
+        raise OSError("libEGL not found")
+    return moderngl.create_standalone_context(backend="egl", require=GL_REQUIRED)
+
+
+class _OSMesaLoader:
+    """The loader protocol moderngl expects (load_opengl_function, enter/exit, release)."""
+
+    _OSMESA_FORMAT, _OSMESA_RGBA = 0x22, 0x1908
+    _DEPTH_BITS, _PROFILE, _CORE_PROFILE = 0x30, 0x33, 0x34
+    _MAJOR, _MINOR = 0x36, 0x37
+    _GL_UNSIGNED_BYTE = 0x1401
+
+    def __init__(self) -> None:
+        name = ctypes.util.find_library("OSMesa")
+        if not name:
+            raise OSError("libOSMesa not found")
+        lib = ctypes.CDLL(name)
+        lib.OSMesaCreateContextAttribs.restype = ctypes.c_void_p
+        lib.OSMesaCreateContextAttribs.argtypes = [ctypes.POINTER(ctypes.c_int), ctypes.c_void_p]
+        lib.OSMesaMakeCurrent.restype = ctypes.c_ubyte
+        lib.OSMesaMakeCurrent.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint,
+                                          ctypes.c_int, ctypes.c_int]
+        lib.OSMesaGetProcAddress.restype = ctypes.c_void_p
+        lib.OSMesaGetProcAddress.argtypes = [ctypes.c_char_p]
+        lib.OSMesaDestroyContext.argtypes = [ctypes.c_void_p]
+        attribs = [self._OSMESA_FORMAT, self._OSMESA_RGBA, self._DEPTH_BITS, 24,
+                   self._PROFILE, self._CORE_PROFILE, self._MAJOR, 3, self._MINOR, 3, 0]
+        self._lib = lib
+        self._handle = lib.OSMesaCreateContextAttribs((ctypes.c_int * len(attribs))(*attribs),
+                                                      None)
+        if not self._handle:
+            raise OSError("OSMesaCreateContextAttribs failed (no core profile 3.3)")
+        # Rendering goes to our own framebuffer objects; OSMesa still needs a bound buffer.
+        self._buffer = (ctypes.c_ubyte * (4 * 4 * 4))()
+        self.__enter__()
+
+    def load_opengl_function(self, name: str) -> int:
+        return self._lib.OSMesaGetProcAddress(name.encode()) or 0
+
+    def __enter__(self) -> None:
+        if not self._lib.OSMesaMakeCurrent(self._handle, self._buffer, self._GL_UNSIGNED_BYTE,
+                                           4, 4):
+            raise OSError("OSMesaMakeCurrent failed")
+
+    def __exit__(self, *args: object) -> None:
+        pass
+
+    def release(self) -> None:
+        if self._handle:
+            self._lib.OSMesaDestroyContext(self._handle)
+            self._handle = None
+
+
+def _osmesa_context() -> moderngl.Context:
+    loader = _OSMesaLoader()
+    # moderngl.init_context would bind the default framebuffer as the screen; a standalone
+    # context has none, so build it the way create_standalone_context does.
+    ctx = moderngl.Context.__new__(moderngl.Context)
+    ctx.mglo, ctx.version_code = moderngl.mgl.create_context(context=loader)
+    ctx._info = None
+    ctx._extensions = None
+    ctx.extra = {"osmesa_loader": loader}
+    ctx._gc_mode = None
+    ctx._objects = deque()
+    ctx._screen = None
+    ctx.fbo = None
+    if ctx.version_code < GL_REQUIRED:
+        raise OSError(f"OSMesa gives OpenGL {ctx.version_code}, need {GL_REQUIRED}")
+    return ctx
+
+
+_CREATORS = {"egl": (_egl_context, _EGL_HINT), "osmesa": (_osmesa_context, _OSMESA_HINT)}
+
+
+def create_context(backend: str = "auto") -> GLContext:
+    """Create a headless context, or raise RendererError naming what is missing."""
+    if backend not in BACKENDS:
+        raise RendererError(f"unknown OpenGL backend {backend!r} (choose from {BACKENDS})")
+    order = ["egl", "osmesa"] if backend == "auto" else [backend]
+    failures = []
+    for name in order:
+        create, hint = _CREATORS[name]
+        try:
+            ctx = create()
+        except Exception as exc:  # noqa: BLE001 - every failure mode means "try the next one"
+            failures.append(f"{name} failed ({str(exc).splitlines()[0] if str(exc) else exc!r}"
+                            f"; {hint})")
+            continue
+        info = ctx.info
+        return GLContext(
+            ctx=ctx,
+            backend=name,
+            renderer=str(info["GL_RENDERER"]),
+            version=str(info["GL_VERSION"]),
+            vendor=str(info["GL_VENDOR"]),
+            max_texture_size=int(info["GL_MAX_TEXTURE_SIZE"]),
+            max_samples=int(ctx.max_samples),
+        )
+    raise RendererError("no headless OpenGL context: " + "; ".join(failures))

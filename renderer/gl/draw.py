@@ -1,0 +1,210 @@
+"""Upload a Model to the GPU and draw turntable frames into a multisampled framebuffer.
+
+Colour pipeline: textures are GL_SRGB8_ALPHA8 (decoded to linear by the sampler, so filtering
+and mipmaps average linear light); shading writes linear radiance into a half-float
+multisample target; the resolve averages samples in linear light; a last pass encodes sRGB into
+an 8-bit target that is read back top row first. No tone mapping: values clip at 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+from PIL import Image
+
+from ..model import Model, Texture
+from ..resources import shader_source
+from ..scene import Framing, Scene
+from .context import GLContext
+
+_GL_SRGB8_ALPHA8 = 0x8C43
+
+
+def srgb_to_linear(value: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 decoding of sRGB values in [0, 1]."""
+    value = np.asarray(value, dtype=np.float64)
+    return np.where(value <= 0.04045, value / 12.92, ((value + 0.055) / 1.055) ** 2.4)
+
+
+@dataclass
+class TextureRecord:
+    """What the sidecar says about a texture as it reached the GPU."""
+
+    source: str
+    size: tuple[int, int]
+    uploaded_size: tuple[int, int]
+
+    def to_dict(self) -> dict[str, object]:
+        record: dict[str, object] = {"file": self.source, "size": list(self.size)}
+        if self.uploaded_size != self.size:
+            record["downscaled_to"] = list(self.uploaded_size)
+        return record
+
+
+@dataclass
+class _Batch:
+    vao: moderngl.VertexArray
+    material: int
+
+
+class FrameRenderer:
+    """Draws one model with one scene; reuse it for every frame of a clip."""
+
+    def __init__(self, gl: GLContext, model: Model, scene: Scene,
+                 normals: list[np.ndarray]) -> None:
+        self.gl = gl
+        self.ctx = ctx = gl.ctx
+        self.scene = scene
+        self.model = model
+        self.width, self.height = scene.width, scene.height
+        self.warnings: list[str] = []
+        self.textures: list[TextureRecord] = []
+        self._program = ctx.program(vertex_shader=shader_source("mesh.vert"),
+                                    fragment_shader=shader_source("mesh.frag"))
+        self._resolve_program = ctx.program(vertex_shader=shader_source("resolve.vert"),
+                                            fragment_shader=shader_source("resolve.frag"))
+        self._resolve_vao = ctx.vertex_array(self._resolve_program, [])
+        self._gpu_textures = self._upload_textures()
+        self._batches = [self._upload_mesh(i, n) for i, n in enumerate(normals)]
+        self._make_framebuffers()
+        self._set_constant_uniforms()
+
+    # --- upload ---------------------------------------------------------------------------
+
+    def _upload_textures(self) -> dict[int, moderngl.Texture]:
+        by_identity: dict[int, moderngl.Texture] = {}
+        limit = self.gl.max_texture_size
+        for material in self.model.materials:
+            texture = material.texture
+            if texture is None or id(texture) in by_identity:
+                continue
+            by_identity[id(texture)] = self._upload_texture(texture, limit)
+        return by_identity
+
+    def _upload_texture(self, texture: Texture, limit: int) -> moderngl.Texture:
+        image = texture.image
+        width, height = texture.size
+        if max(width, height) > limit:
+            scale = limit / max(width, height)
+            new_size = (max(1, round(width * scale)), max(1, round(height * scale)))
+            image = np.asarray(Image.fromarray(image).resize(new_size, Image.Resampling.LANCZOS))
+            self.warnings.append(f"{texture.source}: {width}x{height} exceeds "
+                                 f"GL_MAX_TEXTURE_SIZE {limit}, downscaled to "
+                                 f"{new_size[0]}x{new_size[1]}")
+        self.textures.append(TextureRecord(texture.source, (width, height),
+                                           (int(image.shape[1]), int(image.shape[0]))))
+        # GL's first row is t = 0, the bottom of the image in our UV convention.
+        data = np.ascontiguousarray(image[::-1])
+        gpu = self.ctx.texture((data.shape[1], data.shape[0]), 4, data.tobytes(),
+                               internal_format=_GL_SRGB8_ALPHA8)
+        gpu.build_mipmaps()
+        gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        gpu.repeat_x = gpu.repeat_y = True
+        gpu.anisotropy = float(self.scene.anisotropy)
+        return gpu
+
+    def _upload_mesh(self, index: int, normals: np.ndarray) -> _Batch:
+        mesh = self.model.meshes[index]
+        n = len(mesh.positions)
+        vertex = np.zeros(n, dtype=[("p", "f4", 3), ("n", "f4", 3), ("uv", "f4", 2),
+                                    ("c", "u1", 4)])
+        vertex["p"] = mesh.positions
+        vertex["n"] = normals
+        if mesh.uvs is not None:
+            vertex["uv"] = mesh.uvs
+        if mesh.colors is not None:
+            vertex["c"] = np.clip(np.round(mesh.colors * 255), 0, 255)
+        else:
+            vertex["c"] = 255
+        vbo = self.ctx.buffer(vertex.tobytes())
+        ibo = self.ctx.buffer(np.ascontiguousarray(mesh.faces, dtype=np.uint32).tobytes())
+        vao = self.ctx.vertex_array(
+            self._program,
+            [(vbo, "3f 3f 2f 4f1", "in_position", "in_normal", "in_uv", "in_color")],
+            index_buffer=ibo, index_element_size=4)
+        return _Batch(vao=vao, material=mesh.material)
+
+    def _make_framebuffers(self) -> None:
+        size = (self.width, self.height)
+        samples = self.scene.msaa if self.scene.msaa > 1 else 0
+        if samples > self.gl.max_samples:
+            self.warnings.append(f"{samples}x MSAA not available, using {self.gl.max_samples}x")
+            samples = self.gl.max_samples
+        self.samples = max(samples, 1)
+        ctx = self.ctx
+        self._msaa_fbo = ctx.framebuffer(
+            [ctx.renderbuffer(size, 4, samples=samples, dtype="f2")],
+            ctx.depth_renderbuffer(size, samples=samples))
+        self._linear = ctx.texture(size, 4, dtype="f2")
+        self._linear.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._linear_fbo = ctx.framebuffer([self._linear])
+        self._srgb_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4)])
+        self._resolve_program["u_height"].value = self.height
+        self._resolve_program["u_linear"].value = 0
+        self._clear = tuple(float(c) for c in srgb_to_linear(np.array(self.scene.background) / 255))
+
+    def _set_constant_uniforms(self) -> None:
+        light = self.scene.light
+        program = self._program
+        program["u_texture"].value = 0
+        program["u_ambient"].value = light.ambient
+        program["u_diffuse"].value = light.diffuse
+        program["u_specular_enabled"].value = bool(light.specular)
+
+    # --- drawing --------------------------------------------------------------------------
+
+    def render(self, framing: Framing, degrees: float, mode: str,
+               out: np.ndarray | None = None) -> np.ndarray:
+        """One frame as (height, width, 3) uint8 sRGB, row 0 at the top."""
+        ctx = self.ctx
+        program = self._program
+        model_view = framing.view_matrix() @ framing.model_matrix(degrees)
+        normal_matrix = np.linalg.inv(model_view[:3, :3]).T
+        # GLSL matrices are column-major: transpose numpy's row-major layout.
+        program["u_model_view"].write(model_view.T.astype("f4").tobytes())
+        program["u_projection"].write(framing.projection_matrix().T.astype("f4").tobytes())
+        program["u_normal_matrix"].write(normal_matrix.T.astype("f4").tobytes())
+        program["u_shaded"].value = mode == "shaded"
+        program["u_light_position"].value = tuple(framing.light_position)
+        program["u_light_direction"].value = tuple(framing.light_direction)
+        program["u_cos_inner"].value = float(np.cos(np.radians(framing.cone_inner)))
+        program["u_cos_outer"].value = float(np.cos(np.radians(framing.cone_outer)))
+
+        self._msaa_fbo.use()
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.CULL_FACE)
+        self._msaa_fbo.clear(*self._clear, 1.0, depth=1.0)
+        for batch in self._batches:
+            material = self.model.materials[batch.material]
+            program["u_base_color"].value = tuple(float(c) for c in material.base_color)
+            program["u_specular"].value = tuple(float(c) for c in material.specular)
+            program["u_shininess"].value = float(material.shininess)
+            program["u_uv_transform"].write(material.uv_transform.T.astype("f4").tobytes())
+            texture = self._gpu_textures.get(id(material.texture)) if material.texture else None
+            program["u_has_texture"].value = texture is not None
+            if texture is not None:
+                texture.use(0)
+            batch.vao.render(moderngl.TRIANGLES)
+
+        ctx.copy_framebuffer(self._linear_fbo, self._msaa_fbo)
+        ctx.disable(moderngl.DEPTH_TEST)
+        self._srgb_fbo.use()
+        self._linear.use(0)
+        self._resolve_vao.render(moderngl.TRIANGLES, vertices=3)
+        if out is None:
+            out = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._srgb_fbo.read_into(out, components=3, alignment=1)
+        return out
+
+    def release(self) -> None:
+        for batch in self._batches:
+            batch.vao.release()
+        for texture in self._gpu_textures.values():
+            texture.release()
+        self._msaa_fbo.release()
+        self._linear_fbo.release()
+        self._srgb_fbo.release()
+        self._program.release()
+        self._resolve_program.release()

@@ -1,0 +1,301 @@
+"""Scene parameters, camera, spot light and turntable motion: pure numpy, no OpenGL.
+
+Coordinate conventions: camera space has x right, y up, z toward the viewer (OpenGL eye
+space). The model turns about its vertical axis through the centre of its bounding box,
+counter-clockwise seen from above, i.e. a positive rotation about +up.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import RendererError, UsageError
+from .resources import scene_preset_names, scene_preset_path
+
+DEFAULT_SCENE = "guo2016"
+
+
+@dataclass(frozen=True)
+class LightParams:
+    slant: float = 25.0
+    tilt: float = 12.0
+    ambient: float = 0.2
+    diffuse: float = 0.8
+    cone_softness: float = 5.0
+    specular: bool = True
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str = DEFAULT_SCENE
+    width: int = 1920
+    height: int = 1080
+    duration: float = 15.0
+    fps: float = 30.0
+    degrees: float = 360.0
+    up: str = "y"
+    background: tuple[int, int, int] = (128, 128, 128)
+    fov_y: float = 30.0
+    margin: float = 0.05
+    msaa: int = 4
+    anisotropy: float = 1.0
+    normals: str = "computed"
+    light: LightParams = field(default_factory=LightParams)
+
+    @property
+    def frame_count(self) -> int:
+        return int(round(self.duration * self.fps))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def validate(self) -> Scene:
+        problems = []
+        if self.width < 1 or self.height < 1:
+            problems.append(f"size {self.width}x{self.height} must be positive")
+        if self.duration <= 0 or self.fps <= 0:
+            problems.append("duration and fps must be positive")
+        elif self.frame_count < 1:
+            problems.append(f"duration x fps = {self.duration * self.fps:g} gives no frame")
+        if self.up not in ("y", "z"):
+            problems.append(f"up must be 'y' or 'z', not {self.up!r}")
+        if self.normals not in ("computed", "file"):
+            problems.append(f"normals must be 'computed' or 'file', not {self.normals!r}")
+        if not 0 < self.fov_y < 180:
+            problems.append(f"fov_y {self.fov_y} must be in (0, 180) degrees")
+        if self.msaa not in (1, 2, 4, 8, 16):
+            problems.append(f"msaa {self.msaa} must be 1, 2, 4, 8 or 16")
+        if len(self.background) != 3 or not all(0 <= c <= 255 for c in self.background):
+            problems.append("background must be three sRGB values in 0-255")
+        if problems:
+            raise UsageError(f"scene {self.name}: " + "; ".join(problems))
+        return self
+
+
+def _from_mapping(data: dict[str, Any], source: str) -> Scene:
+    data = dict(data)
+    light_data = data.pop("light", {})
+    known = {f.name for f in fields(Scene)} - {"light"}
+    known_light = {f.name for f in fields(LightParams)}
+    unknown = sorted(set(data) - known)
+    unknown += [f"light.{k}" for k in sorted(set(light_data) - known_light)]
+    if unknown:
+        raise UsageError(f"{source}: unknown scene keys: {', '.join(unknown)}")
+    if "background" in data:
+        data["background"] = tuple(int(c) for c in data["background"])
+    return Scene(light=LightParams(**light_data), **data)
+
+
+def load_scene(name_or_path: str | Path | None = None, **overrides: Any) -> Scene:
+    """A scene preset by name (``scenes/<name>.toml``) or TOML path, with keyword overrides.
+
+    Overrides use the scene's field names; ``light_<field>`` overrides a light parameter.
+    ``None`` values are ignored so command-line defaults can be passed straight through.
+    """
+    spec = DEFAULT_SCENE if name_or_path is None else str(name_or_path)
+    path = Path(spec)
+    if not (path.suffix == ".toml" or path.exists()):
+        path = scene_preset_path(spec)
+        if not path.is_file():
+            raise UsageError(f"unknown scene {spec!r} (presets: {', '.join(scene_preset_names())})")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RendererError(f"{path}: scene file not found") from None
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise RendererError(f"{path}: cannot read scene ({exc})") from None
+    data.setdefault("name", path.stem)
+    scene = _from_mapping(data, str(path))
+    return apply_overrides(scene, **overrides)
+
+
+def apply_overrides(scene: Scene, **overrides: Any) -> Scene:
+    light_changes = {k[len("light_"):]: v for k, v in overrides.items()
+                     if k.startswith("light_") and v is not None}
+    changes = {k: v for k, v in overrides.items() if not k.startswith("light_") and v is not None}
+    try:
+        if light_changes:
+            changes["light"] = replace(scene.light, **light_changes)
+        return replace(scene, **changes).validate()
+    except TypeError as exc:
+        raise UsageError(f"bad scene override: {exc}") from None
+
+
+# --- geometry helpers -------------------------------------------------------------------------
+
+def up_vector(up: str) -> np.ndarray:
+    return np.array([0.0, 1.0, 0.0] if up == "y" else [0.0, 0.0, 1.0])
+
+
+def front_vector(up: str) -> np.ndarray:
+    """Direction from the model toward the camera at frame 0: the model's front side.
+
+    +Z for y-up models (glTF's front), -Y for z-up models (Blender's front view).
+    """
+    return np.array([0.0, 0.0, 1.0] if up == "y" else [0.0, -1.0, 0.0])
+
+
+def rotation_about(axis: np.ndarray, degrees: float) -> np.ndarray:
+    """3x3 right-handed rotation: positive angles turn counter-clockwise seen from +axis."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = math.radians(degrees)
+    x, y, z = axis
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + math.sin(a) * k + (1 - math.cos(a)) * (k @ k)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """4x4 world-to-camera matrix (camera looks down its -z axis)."""
+    forward = target - eye
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    right = right / np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    view = np.eye(4)
+    view[0, :3], view[1, :3], view[2, :3] = right, true_up, -forward
+    view[:3, 3] = -view[:3, :3] @ eye
+    return view
+
+
+def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.ndarray:
+    f = 1.0 / math.tan(math.radians(fov_y_deg) / 2)
+    proj = np.zeros((4, 4))
+    proj[0, 0] = f / aspect
+    proj[1, 1] = f
+    proj[2, 2] = (far + near) / (near - far)
+    proj[2, 3] = 2 * far * near / (near - far)
+    proj[3, 2] = -1.0
+    return proj
+
+
+def light_direction_camera(slant_deg: float, tilt_deg: float) -> np.ndarray:
+    """Unit vector from the model centre toward the light, in camera space.
+
+    (-sin s sin t, sin s cos t, cos s): s is the angle to the view direction, t the tilt from
+    vertical toward the viewer's left (O'Shea et al. 2008, as used by Guo et al. 2016).
+    """
+    s, t = math.radians(slant_deg), math.radians(tilt_deg)
+    return np.array([-math.sin(s) * math.sin(t), math.sin(s) * math.cos(t), math.cos(s)])
+
+
+@dataclass(frozen=True)
+class Framing:
+    """Everything that fixes what the camera sees, reusable across a reference and its
+    distorted versions (``--camera-from``)."""
+
+    center: np.ndarray      # rotation centre (world), the reference's bounding-box centre
+    radius: float           # bounding-sphere radius the camera was fitted to
+    up: str
+    eye: np.ndarray         # camera position at frame 0 (world)
+    fov_y: float
+    aspect: float
+    near: float
+    far: float
+    light_direction: np.ndarray   # camera space, unit
+    light_position: np.ndarray    # camera space
+    cone_inner: float             # degrees, half-angle at full intensity
+    cone_outer: float             # degrees, half-angle where the light reaches zero
+
+    @property
+    def distance(self) -> float:
+        return float(np.linalg.norm(self.eye - self.center))
+
+    def view_matrix(self) -> np.ndarray:
+        return look_at(self.eye, self.center, up_vector(self.up))
+
+    def projection_matrix(self) -> np.ndarray:
+        return perspective(self.fov_y, self.aspect, self.near, self.far)
+
+    def model_matrix(self, degrees: float) -> np.ndarray:
+        """World transform of the model after turning ``degrees`` about the vertical axis."""
+        rot = rotation_about(up_vector(self.up), degrees)
+        m = np.eye(4)
+        m[:3, :3] = rot
+        m[:3, 3] = self.center - rot @ self.center
+        return m
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "camera": {
+                "position": self.eye.tolist(),
+                "target": self.center.tolist(),
+                "up": self.up,
+                "fov_y": self.fov_y,
+                "aspect": self.aspect,
+                "near": self.near,
+                "far": self.far,
+                "distance": self.distance,
+                "fitted_radius": self.radius,
+                "view_matrix": self.view_matrix().tolist(),
+                "projection_matrix": self.projection_matrix().tolist(),
+            },
+            "rotation": {
+                "center": self.center.tolist(),
+                "axis": up_vector(self.up).tolist(),
+                "sense": "counter-clockwise seen from above",
+            },
+            "light": {
+                "type": "spot, fixed to the camera",
+                "direction_camera": self.light_direction.tolist(),
+                "position_camera": self.light_position.tolist(),
+                "cone_inner_deg": self.cone_inner,
+                "cone_outer_deg": self.cone_outer,
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, sidecar: dict[str, Any]) -> Framing:
+        cam, rot, light = sidecar["camera"], sidecar["rotation"], sidecar["light"]
+        return cls(
+            center=np.array(rot["center"], float),
+            radius=float(cam["fitted_radius"]),
+            up=str(cam["up"]),
+            eye=np.array(cam["position"], float),
+            fov_y=float(cam["fov_y"]),
+            aspect=float(cam["aspect"]),
+            near=float(cam["near"]),
+            far=float(cam["far"]),
+            light_direction=np.array(light["direction_camera"], float),
+            light_position=np.array(light["position_camera"], float),
+            cone_inner=float(light["cone_inner_deg"]),
+            cone_outer=float(light["cone_outer_deg"]),
+        )
+
+
+def fit_framing(bounds: np.ndarray, scene: Scene) -> Framing:
+    """Place the camera so the bounding sphere (with the scene's margin) fills the frame."""
+    lo, hi = np.asarray(bounds, float)
+    center = (lo + hi) / 2
+    radius = float(np.linalg.norm(hi - lo) / 2) or 1.0
+    aspect = scene.width / scene.height
+    half_y = math.radians(scene.fov_y) / 2
+    half_x = math.atan(math.tan(half_y) * aspect)
+    fitted = radius / (1.0 - scene.margin)
+    distance = fitted / math.sin(min(half_x, half_y))
+    eye = center + front_vector(scene.up) * distance
+    # Distorted versions framed with this camera may stick out of the reference's sphere a
+    # little (smoothing, quantisation): keep clipping planes well clear of it.
+    near = max(distance - 2 * fitted, distance * 0.01)
+    far = distance + 2 * fitted
+    light_dir = light_direction_camera(scene.light.slant, scene.light.tilt)
+    model_center_camera = np.array([0.0, 0.0, -distance])
+    light_pos = model_center_camera + light_dir * distance
+    cone_inner = math.degrees(math.asin(min(fitted / distance, 1.0)))
+    return Framing(
+        center=center, radius=radius, up=scene.up, eye=eye, fov_y=scene.fov_y, aspect=aspect,
+        near=near, far=far, light_direction=light_dir, light_position=light_pos,
+        cone_inner=cone_inner, cone_outer=cone_inner + scene.light.cone_softness,
+    )
+
+
+def turntable_angles(scene: Scene) -> np.ndarray:
+    """Rotation in degrees of each frame: frame k of N turns by degrees * k / N, so the
+    frame after the last would repeat frame 0 and a 360-degree clip loops seamlessly."""
+    n = scene.frame_count
+    return scene.degrees * np.arange(n) / n

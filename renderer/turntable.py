@@ -1,0 +1,237 @@
+"""Turntable clips: model -> scene -> GPU frames -> encoder -> clip + JSON sidecar."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .atomic import write_text_atomic
+from .errors import RendererError, UsageError
+from .geometry import file_normals, welded_vertex_normals
+from .model import Model
+from .progress import Progress
+from .scene import Framing, Scene, fit_framing, load_scene, turntable_angles
+
+MODES = ("shaded", "albedo")
+
+
+@dataclass
+class _Prepared:
+    model: Model
+    scene: Scene
+    framing: Framing
+
+
+def _as_model(model_or_path: Model | str | Path, texture: str | Path | None,
+              allow_missing_textures: bool) -> Model:
+    if isinstance(model_or_path, Model):
+        return model_or_path
+    from .load import load_model
+
+    return load_model(model_or_path, texture=texture,
+                      allow_missing_textures=allow_missing_textures)
+
+
+def _as_scene(scene: Scene | str | Path | None, overrides: dict[str, Any]) -> Scene:
+    if isinstance(scene, Scene):
+        from .scene import apply_overrides
+
+        return apply_overrides(scene, **overrides)
+    return load_scene(scene, **overrides)
+
+
+def read_sidecar(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        Framing.from_dict(data)
+    except FileNotFoundError:
+        raise RendererError(f"{path}: sidecar not found") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise RendererError(f"{path}: not a render-turntable sidecar ({exc})") from None
+    return data
+
+
+def _prepare(model_or_path: Model | str | Path, scene: Scene | str | Path | None,
+             camera_from: str | Path | dict[str, Any] | None, texture: str | Path | None,
+             allow_missing_textures: bool, overrides: dict[str, Any]) -> _Prepared:
+    model = _as_model(model_or_path, texture, allow_missing_textures)
+    if camera_from is not None:
+        sidecar = camera_from if isinstance(camera_from, dict) else read_sidecar(camera_from)
+        framing = Framing.from_dict(sidecar)
+        # Stimuli of one study share a scene: width and height follow the reference unless
+        # the caller asks otherwise, and the vertical axis always does.
+        overrides = {"width": sidecar.get("width"), "height": sidecar.get("height"),
+                     **{k: v for k, v in overrides.items() if v is not None}, "up": framing.up}
+        scene_obj = _as_scene(scene, overrides)
+        if abs(scene_obj.width / scene_obj.height - framing.aspect) > 1e-6:
+            raise UsageError(f"{scene_obj.width}x{scene_obj.height} has another aspect ratio "
+                             f"than the clip whose camera is reused ({framing.aspect:.4f})")
+    else:
+        scene_obj = _as_scene(scene, overrides)
+        framing = fit_framing(model.bounds, scene_obj)
+    return _Prepared(model, scene_obj, framing)
+
+
+@contextlib.contextmanager
+def _frame_renderer(prepared: _Prepared, backend: str) -> Iterator[Any]:
+    from .gl.context import create_context
+    from .gl.draw import FrameRenderer
+
+    gl = create_context(backend)
+    try:
+        normals = (welded_vertex_normals(prepared.model) if prepared.scene.normals == "computed"
+                   else file_normals(prepared.model))
+        renderer = FrameRenderer(gl, prepared.model, prepared.scene, normals)
+        try:
+            yield renderer
+        finally:
+            renderer.release()
+    finally:
+        gl.release()
+
+
+def turntable_frames(model_or_path: Model | str | Path, mode: str = "shaded",
+                     scene: Scene | str | Path | None = None, *,
+                     camera_from: str | Path | dict[str, Any] | None = None,
+                     backend: str = "auto", texture: str | Path | None = None,
+                     allow_missing_textures: bool = False, **overrides: Any,
+                     ) -> Iterator[np.ndarray]:
+    """Yield the clip's frames as (height, width, 3) uint8 sRGB arrays, top row first.
+
+    ``overrides`` are scene fields (width, height, duration, fps, degrees, up, msaa, normals,
+    light_slant, ...). No file is written.
+    """
+    if mode not in MODES:
+        raise UsageError(f"mode must be one of {MODES}, not {mode!r}")
+    prepared = _prepare(model_or_path, scene, camera_from, texture, allow_missing_textures,
+                        overrides)
+    with _frame_renderer(prepared, backend) as renderer:
+        for degrees in turntable_angles(prepared.scene):
+            yield renderer.render(prepared.framing, float(degrees), mode)
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def sidecar_path(clip: Path) -> Path:
+    return clip.with_suffix(".json") if clip.suffix else clip.with_name(clip.name + ".json")
+
+
+def default_output(model: Model, mode: str, out: str | Path | None, codec: str,
+                   several_modes: bool) -> Path:
+    from .video import clip_suffix
+
+    suffix = clip_suffix(codec)
+    stem = f"{model.source.stem}_{mode}"
+    if out is None:
+        return Path(stem + suffix)
+    out = Path(out)
+    if str(out).endswith(("/", "\\")) or out.is_dir():
+        return out / (stem + suffix)
+    if several_modes:
+        return out.with_name(f"{out.stem}_{mode}{out.suffix or suffix}")
+    return out if out.suffix or codec == "png" else out.with_suffix(suffix)
+
+
+def _sidecar(prepared: _Prepared, renderer: Any, mode: str, clip: Path, codec: str,
+             crf: int, frames: int) -> dict[str, Any]:
+    scene = prepared.scene
+    model = prepared.model
+    info = {
+        "tool": "render-turntable",
+        "version": __version__,
+        "clip": str(clip),
+        "mode": mode,
+        "frames": frames,
+        "fps": scene.fps,
+        "width": scene.width,
+        "height": scene.height,
+        "duration": scene.duration,
+        "degrees": scene.degrees,
+        "codec": {"name": codec, "crf": crf if codec == "h264" else 0},
+        "msaa": renderer.samples,
+        "scene": scene.to_dict(),
+        "model": {
+            "file": str(model.source),
+            "sha256": file_sha256(model.source) if model.source.is_file() else None,
+            "vertices": model.vertex_count,
+            "faces": model.face_count,
+            "materials": [m.name for m in model.materials],
+            "textures": [t.to_dict() for t in renderer.textures],
+            "bounds": model.bounds.tolist(),
+        },
+        "normals": scene.normals,
+        "gl": renderer.gl.describe(),
+        "warnings": list(model.warnings) + list(renderer.warnings),
+    }
+    info.update(prepared.framing.to_dict())
+    info["rotation"]["degrees"] = scene.degrees
+    info["light"].update({"slant_deg": scene.light.slant, "tilt_deg": scene.light.tilt,
+                          "ambient": scene.light.ambient, "diffuse": scene.light.diffuse,
+                          "specular": scene.light.specular})
+    return info
+
+
+def render_turntables(model_or_path: Model | str | Path, modes: Sequence[str] = ("shaded",),
+                      out: str | Path | None = None, scene: Scene | str | Path | None = None, *,
+                      codec: str = "h264", crf: int = 18, preset: str = "medium",
+                      camera_from: str | Path | dict[str, Any] | None = None,
+                      backend: str = "auto", texture: str | Path | None = None,
+                      allow_missing_textures: bool = False, progress: bool | None = None,
+                      **overrides: Any) -> list[dict[str, Any]]:
+    """Render one clip per mode with one framing and one GPU upload; return the sidecars.
+
+    Each clip is encoded while it renders; the clip and then its sidecar (clip path with
+    suffix ``.json``) are moved into place only once complete.
+    """
+    from .video import CODECS, ClipWriter
+
+    for mode in modes:
+        if mode not in MODES:
+            raise UsageError(f"mode must be one of {MODES} or 'both', not {mode!r}")
+    if codec not in CODECS:
+        raise UsageError(f"codec must be one of {CODECS}, not {codec!r}")
+    if not 0 <= crf <= 51:
+        raise UsageError(f"crf {crf} must be in 0-51")
+    prepared = _prepare(model_or_path, scene, camera_from, texture, allow_missing_textures,
+                        overrides)
+    outputs = [default_output(prepared.model, m, out, codec, len(modes) > 1) for m in modes]
+    angles = turntable_angles(prepared.scene)
+    sidecars = []
+    with _frame_renderer(prepared, backend) as renderer, \
+            Progress(len(angles) * len(modes), "rendering", enabled=progress) as bar:
+        for mode, clip in zip(modes, outputs, strict=True):
+            with ClipWriter(clip, prepared.scene.width, prepared.scene.height,
+                            prepared.scene.fps, codec=codec, crf=crf, preset=preset) as writer:
+                for degrees in angles:
+                    writer.write(renderer.render(prepared.framing, float(degrees), mode))
+                    bar.update(status=mode)
+            info = _sidecar(prepared, renderer, mode, clip, codec, crf, writer.frames_written)
+            write_text_atomic(sidecar_path(clip), json.dumps(info, indent=2) + "\n")
+            sidecars.append(info)
+    return sidecars
+
+
+def render_turntable(model_or_path: Model | str | Path, mode: str = "shaded",
+                     out: str | Path | None = None, scene: Scene | str | Path | None = None,
+                     **options: Any) -> dict[str, Any]:
+    """Render one turntable clip (``mode`` 'shaded' or 'albedo') and return its sidecar.
+
+    See ``render_turntables`` for the options; ``mode='both'`` is accepted there as
+    ``modes=('shaded', 'albedo')``.
+    """
+    return render_turntables(model_or_path, (mode,), out, scene, **options)[0]

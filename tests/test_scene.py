@@ -1,0 +1,127 @@
+"""Camera, light and turntable geometry (pure numpy, no OpenGL)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from renderer.errors import UsageError
+from renderer.scene import (
+    Framing,
+    fit_framing,
+    light_direction_camera,
+    load_scene,
+    rotation_about,
+    turntable_angles,
+)
+
+
+def test_default_scene_is_the_study_protocol():
+    scene = load_scene()
+    assert (scene.width, scene.height, scene.duration) == (1920, 1080, 15.0)
+    assert scene.frame_count == round(15.0 * scene.fps)
+    assert 20 <= scene.light.slant <= 30 and scene.light.tilt == 12
+    assert scene.msaa == 4
+
+
+@pytest.mark.parametrize("slant,tilt", [(25, 12), (20, 12), (30, 0), (25, -10)])
+def test_light_angle_to_view_direction_and_tilt(slant, tilt):
+    d = light_direction_camera(slant, tilt)
+    assert np.linalg.norm(d) == pytest.approx(1.0)
+    view = np.array([0.0, 0.0, 1.0])  # toward the viewer
+    assert math.degrees(math.acos(d @ view)) == pytest.approx(slant)
+    # Tilt from vertical toward the viewer's left (negative x) in the image plane.
+    assert math.degrees(math.atan2(-d[0], d[1])) == pytest.approx(tilt)
+    assert d[1] > 0  # above the view direction
+
+
+def test_light_sits_at_camera_distance_and_cone_covers_sphere():
+    scene = load_scene(width=640, height=360)
+    framing = fit_framing(np.array([[-1, -2, -1], [1, 2, 3]]), scene)
+    center_cam = (framing.view_matrix() @ np.append(framing.center, 1))[:3]
+    offset = framing.light_position - center_cam
+    assert np.linalg.norm(offset) == pytest.approx(framing.distance)
+    assert offset / np.linalg.norm(offset) == pytest.approx(framing.light_direction)
+    fitted = framing.radius / (1 - scene.margin)
+    assert math.sin(math.radians(framing.cone_inner)) * framing.distance >= fitted * (1 - 1e-9)
+    assert framing.cone_outer > framing.cone_inner
+
+
+def test_camera_fits_bounding_sphere_with_margin():
+    scene = load_scene(width=400, height=100)
+    bounds = np.array([[0.0, 0.0, 0.0], [2.0, 1.0, 4.0]])
+    f = fit_framing(bounds, scene)
+    proj_view = f.projection_matrix() @ f.view_matrix()
+    center, r = bounds.mean(axis=0), np.linalg.norm(bounds[1] - bounds[0]) / 2
+    # Sample the sphere's silhouette directions; all must land inside the frame, and the
+    # tightest axis (vertical here) must be nearly filled.
+    worst = 0.0
+    for theta in np.linspace(0, 2 * np.pi, 64):
+        for phi in np.linspace(0, np.pi, 33):
+            p = center + r * np.array([np.sin(phi) * np.cos(theta), np.cos(phi),
+                                       np.sin(phi) * np.sin(theta)])
+            clip = proj_view @ np.append(p, 1)
+            ndc = clip[:3] / clip[3]
+            worst = max(worst, abs(ndc[0]), abs(ndc[1]))
+    assert worst <= 1.0
+    assert worst > 0.9
+
+
+def test_front_side_faces_the_camera_at_frame_zero():
+    bounds = np.array([[-1.0, -1, -1], [1, 1, 1]])
+    f_y = fit_framing(bounds, load_scene(up="y"))
+    assert f_y.eye[2] > 0 and abs(f_y.eye[0]) < 1e-12 and abs(f_y.eye[1]) < 1e-12
+    f_z = fit_framing(bounds, load_scene(up="z"))
+    assert f_z.eye[1] < 0 and abs(f_z.eye[0]) < 1e-12 and abs(f_z.eye[2]) < 1e-12
+
+
+def test_turntable_is_counter_clockwise_seen_from_above():
+    f = fit_framing(np.array([[-1.0, -1, -1], [1, 1, 1]]), load_scene(up="y"))
+    m = f.model_matrix(90.0)
+    # Seen from +y, counter-clockwise takes +z (toward the camera) to +x (to the right).
+    assert (m @ [0, 0, 1, 1])[:3] == pytest.approx([1, 0, 0], abs=1e-12)
+    f_z = fit_framing(np.array([[-1.0, -1, -1], [1, 1, 1]]), load_scene(up="z"))
+    # Seen from +z: +x goes to +y.
+    assert (f_z.model_matrix(90.0) @ [1, 0, 0, 1])[:3] == pytest.approx([0, 1, 0], abs=1e-12)
+
+
+def test_rotation_centre_is_bounding_box_centre():
+    f = fit_framing(np.array([[1.0, 2, 3], [3, 6, 5]]), load_scene())
+    centre = np.array([2.0, 4, 4, 1])
+    for angle in (0.0, 33.0, 180.0):
+        assert f.model_matrix(angle) @ centre == pytest.approx(centre)
+
+
+def test_angles_cover_one_turn_without_repeating_frame_zero():
+    scene = load_scene(duration=2, fps=10)
+    angles = turntable_angles(scene)
+    assert len(angles) == 20 and angles[0] == 0
+    assert angles[-1] + 360 / 20 == pytest.approx(360)
+    assert len(turntable_angles(load_scene(duration=0.5, fps=30))) == 15
+
+
+def test_rotation_matrix_is_orthonormal():
+    r = rotation_about(np.array([0.3, 1.0, -0.2]), 47)
+    assert r @ r.T == pytest.approx(np.eye(3))
+    assert np.linalg.det(r) == pytest.approx(1)
+
+
+def test_framing_round_trips_through_sidecar_dict():
+    f = fit_framing(np.array([[-1.0, 0, -2], [1, 3, 2]]), load_scene(width=320, height=180))
+    g = Framing.from_dict(f.to_dict())
+    assert g.view_matrix() == pytest.approx(f.view_matrix())
+    assert g.projection_matrix() == pytest.approx(f.projection_matrix())
+    assert g.light_position == pytest.approx(f.light_position)
+
+
+def test_bad_scene_values_and_names_are_usage_errors(tmp_path):
+    with pytest.raises(UsageError, match="up must be"):
+        load_scene(up="x")
+    with pytest.raises(UsageError, match="unknown scene 'nope'"):
+        load_scene("nope")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("width = 10\ncolour = 3\n")
+    with pytest.raises(UsageError, match="unknown scene keys: colour"):
+        load_scene(bad)
+    with pytest.raises(UsageError, match="gives no frame"):
+        load_scene(duration=0.01, fps=10)
