@@ -1,0 +1,368 @@
+"""Wavefront OBJ + MTL loading: trimesh parses the geometry, materials come from mtl.py.
+
+How the two are joined: trimesh reads only the first ``mtllib``, splits usemtl names at the
+first space-character match anywhere (comments included) and drops faces' material when it
+could not load the MTL. So before trimesh sees the text, every ``mtllib`` line and comment is
+blanked and every ``usemtl NAME`` becomes ``usemtl m<index>`` into our own material list, with
+a generated MTL defining ``m0..mN``. trimesh then groups faces by material, triangulates quads
+and polygons (fan) and splits vertices along UV seams exactly as usual (``process=False``,
+``maintain_order=False``: trimesh's maintain_order averages UVs across seams), and each
+geometry's material name tells us which of our materials it is.
+
+trimesh's own reading of the real MTL files is still done and compared with ours; its
+disagreements (dropped textures, grey default Kd) are reported by inspect_model.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import RendererError
+from ..model import Material, Mesh, Model
+from .images import TextureCache, TextureError, image_size
+from .mtl import MtlMaterial, parse_mtl, resolve_texture_path
+
+# MTL leaves Kd's default unstated; 0.8 is what Blender and most DCC tools give an
+# unassigned diffuse colour, and reads as "neutral light grey" rather than trimesh's 0.4.
+DEFAULT_KD = 0.8
+
+_DIRECTIVE = re.compile(
+    r"^[ \t]*(?:(usemtl)[ \t]+([^\r\n]*?)|mtllib[^\r\n]*|#[^\r\n]*)[ \t\r]*$", re.M
+)
+_MTLLIB = re.compile(r"^[ \t]*mtllib[ \t]+([^\r\n]*?)[ \t\r]*$", re.M)
+_USEMTL = re.compile(r"^[ \t]*usemtl[ \t]+([^\r\n]*?)[ \t\r]*$", re.M)
+_SYNTH = re.compile(r"^m(\d+)$")
+
+
+@dataclass
+class ObjMaterialInfo:
+    """What inspect_model reports about one material beyond the Material itself."""
+
+    mtl_file: str | None = None
+    texture_file: str | None = None
+    texture_size: tuple[int, int] | None = None
+    texture_options: dict[str, list[str]] = field(default_factory=dict)
+    defined: bool = True
+
+
+def _decode(raw: bytes, path: Path) -> str:
+    if b"\x00" in raw[:65536]:
+        raise RendererError(f"{path}: not a text OBJ file (binary data)")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        # Old exporters write Latin-1 material and file names.
+        return raw.decode("latin-1")
+
+
+def _mtl_files(text: str, obj: Path) -> list[tuple[str, Path]]:
+    """Every file the mtllib lines name, in order, deduplicated."""
+    out: list[tuple[str, Path]] = []
+    seen: set[Path] = set()
+    for rest in _MTLLIB.findall(text):
+        rest = rest.strip()
+        if not rest:
+            continue
+        # The spec allows several names per line, but exporters also write single names
+        # with spaces: try the whole rest of the line first.
+        whole, _ = resolve_texture_path(rest, obj.parent)
+        names = [rest] if whole.is_file() else rest.split()
+        for name in names:
+            p, _ = resolve_texture_path(name, obj.parent)
+            key = p.resolve() if p.exists() else p
+            if key not in seen:
+                seen.add(key)
+                out.append((name, p))
+    return out
+
+
+def _check_with_trimesh(mtl_text: str, mtl_path: Path, ours: list[MtlMaterial]) -> list[str]:
+    """Compare trimesh's reading of an MTL with ours; describe where it differs."""
+    from trimesh.exchange.obj import parse_mtl as tm_parse_mtl
+    from trimesh.resolvers import FilePathResolver
+
+    notes: list[str] = []
+    try:
+        theirs = tm_parse_mtl(mtl_text, resolver=FilePathResolver(str(mtl_path)))
+    except Exception as exc:  # noqa: BLE001 - any trimesh failure is just a finding
+        return [f"trimesh could not parse {mtl_path}: {exc}"]
+    for m in ours:
+        t = theirs.get(m.name)
+        if t is None:
+            notes.append(f"trimesh missed material {m.name!r} in {mtl_path.name}")
+            continue
+        if m.map_kd is not None:
+            path, _ = resolve_texture_path(m.map_kd.file, mtl_path.parent)
+            has_image = "image" in t
+            if path.is_file() and not has_image:
+                notes.append(
+                    f"trimesh dropped texture {m.map_kd.file!r} of material {m.name!r}"
+                )
+        if m.kd is None and "kd" not in t:
+            notes.append(
+                f"material {m.name!r} has no Kd: trimesh would use grey 0.4, "
+                f"we use {'1.0 (textured)' if m.map_kd else DEFAULT_KD}"
+            )
+        elif m.kd is not None and "kd" in t:
+            tk = np.atleast_1d(np.asarray(t["kd"], float))
+            if tk.size >= 3 and not np.allclose(tk[:3], m.kd, atol=1e-6):
+                notes.append(f"trimesh read Kd of {m.name!r} as {tk[:3].tolist()}")
+    return notes
+
+
+def load_obj(
+    path: Path,
+    *,
+    texture: Path | None = None,
+    allow_missing_textures: bool = False,
+    max_texture_size: int | None = None,
+) -> tuple[Model, dict[str, Any]]:
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise RendererError(f"{path}: cannot read ({exc.strerror})") from None
+    if not raw.strip():
+        raise RendererError(f"{path}: empty OBJ file")
+    text = _decode(raw, path)
+    warnings: list[str] = []
+    notes: list[str] = []
+
+    # --- materials, from our own MTL reading -------------------------------------------
+    defined: dict[str, MtlMaterial] = {}
+    for name, mtl_path in _mtl_files(text, path):
+        if not mtl_path.is_file():
+            msg = f"{path}: material library {name!r} not found ({mtl_path})"
+            if not allow_missing_textures:
+                raise RendererError(msg)
+            warnings.append(msg + f"; using Kd {DEFAULT_KD} grey")
+            continue
+        try:
+            mtl_text = _decode(mtl_path.read_bytes(), mtl_path)
+            mats, mtl_notes = parse_mtl(mtl_text, mtl_path)
+        except (OSError, ValueError) as exc:
+            raise RendererError(f"{mtl_path}: unreadable material library ({exc})") from None
+        notes += mtl_notes
+        for m in mats:
+            if m.name in defined:
+                notes.append(f"material {m.name!r} defined again in {mtl_path.name}; first kept")
+            else:
+                defined[m.name] = m
+        notes += _check_with_trimesh(mtl_text, mtl_path, mats)
+
+    used_names = list(dict.fromkeys(_USEMTL.findall(text)))
+    names = list(defined) + [n for n in used_names if n not in defined]
+    index = {n: i for i, n in enumerate(names)}
+    for n in used_names:
+        if n not in defined:
+            warnings.append(
+                f"{path}: material {n!r} is used but not defined in any MTL; "
+                f"using Kd {DEFAULT_KD} grey"
+            )
+
+    # --- geometry, from trimesh ----------------------------------------------------------
+    def rewrite(m: re.Match[str]) -> str:
+        if m.group(1) is None:
+            return ""
+        return f"usemtl m{index[m.group(2)]}"
+
+    tm_text = "mtllib __materials__.mtl\n" + _DIRECTIVE.sub(rewrite, text)
+    synthetic = "".join(f"newmtl m{i}\n" for i in range(len(names))).encode()
+    geoms = _trimesh_geometry(tm_text, synthetic, path)
+
+    default_index: int | None = None
+    meshes: list[Mesh] = []
+    for mat_idx, g in geoms:
+        if mat_idx is None:
+            if default_index is None:
+                default_index = len(names)
+                names.append("default")
+            mat_idx = default_index
+        meshes.append(_mesh(g, mat_idx, path))
+    meshes.sort(key=lambda m: m.material)
+    if not meshes or sum(len(m.faces) for m in meshes) == 0:
+        raise RendererError(f"{path}: OBJ has no faces")
+
+    # --- materials for the Model ----------------------------------------------------------
+    used = {m.material for m in meshes}
+    cache = TextureCache(max_texture_size, warnings)
+    override = None
+    if texture is not None:
+        try:
+            override = cache.get(texture)
+        except TextureError as exc:
+            raise RendererError(f"{path}: {exc}") from None
+    materials: list[Material] = []
+    info: list[ObjMaterialInfo] = []
+    for i, name in enumerate(names):
+        mm = defined.get(name)
+        mat, inf = _material(mm, name, i in used, path, cache, override, texture,
+                             allow_missing_textures, warnings, notes)
+        materials.append(mat)
+        info.append(inf)
+
+    for mesh in meshes:
+        mat = materials[mesh.material]
+        if (mat.texture is not None or mat.texture_missing) and mesh.uvs is None:
+            warnings.append(
+                f"{path}: material {mat.name!r} has a texture but its faces have no "
+                "texture coordinates; rendering its base colour only"
+            )
+    if override is None and not defined and all(m.uvs is not None for m in meshes):
+        warnings.append(
+            f"{path}: has texture coordinates but no material library; "
+            "give the texture explicitly (--texture) to texture it"
+        )
+    if override is not None and any(m.uvs is None for m in meshes):
+        raise RendererError(f"{path}: has no texture coordinates, cannot apply {texture}")
+
+    model = Model(source=path, meshes=meshes, materials=materials, warnings=warnings)
+    return model, {"format": "obj", "materials": info, "notes": notes}
+
+
+def _trimesh_geometry(tm_text: str, synthetic: bytes, path: Path) -> list[tuple[int | None, Any]]:
+    import trimesh
+
+    logging.getLogger("trimesh").setLevel(logging.ERROR)
+    try:
+        scene = trimesh.load(
+            io.StringIO(tm_text),
+            file_type="obj",
+            resolver={"__materials__.mtl": synthetic},
+            process=False,
+            force="scene",
+            maintain_order=False,
+            group_material=True,
+        )
+    except IndexError:
+        raise RendererError(f"{path}: a face refers to a vertex that does not exist") from None
+    except Exception as exc:  # noqa: BLE001 - trimesh raises anything on malformed text
+        raise RendererError(f"{path}: cannot parse OBJ ({type(exc).__name__}: {exc})") from None
+    out: list[tuple[int | None, Any]] = []
+    for g in scene.geometry.values():
+        if not hasattr(g, "faces") or len(g.faces) == 0:
+            continue
+        mat = getattr(getattr(g, "visual", None), "material", None)
+        m = _SYNTH.match(str(getattr(mat, "name", "") or ""))
+        out.append((int(m.group(1)) if m else None, g))
+    return out
+
+
+def _mesh(g: Any, mat_idx: int, path: Path) -> Mesh:
+    positions = np.asarray(g.vertices, dtype=np.float32)
+    faces = np.asarray(g.faces)
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise RendererError(f"{path}: faces could not be triangulated")
+    if faces.min() < 0 or faces.max() >= len(positions):
+        raise RendererError(f"{path}: a face refers to a vertex that does not exist")
+    if not np.isfinite(positions).all():
+        raise RendererError(f"{path}: vertex coordinates contain NaN or infinity")
+    uv = getattr(g.visual, "uv", None)
+    uvs = None
+    if uv is not None and len(uv) == len(positions):
+        uvs = np.asarray(uv, dtype=np.float32)[:, :2]
+        if not np.isfinite(uvs).all():
+            raise RendererError(f"{path}: texture coordinates contain NaN or infinity")
+    normals = None
+    # Only normals the file provided: reading g.vertex_normals would compute them.
+    if "vertex_normals" in g._cache:
+        n = np.asarray(g.vertex_normals, dtype=np.float32)
+        if n.shape == positions.shape and np.isfinite(n).all():
+            normals = n
+    return Mesh(
+        positions=np.ascontiguousarray(positions),
+        faces=np.ascontiguousarray(faces.astype(np.uint32)),
+        material=mat_idx,
+        uvs=uvs,
+        normals=normals,
+    )
+
+
+def _material(
+    mm: MtlMaterial | None,
+    name: str,
+    used: bool,
+    obj: Path,
+    cache: TextureCache,
+    override: Any,
+    override_path: Path | None,
+    allow_missing: bool,
+    warnings: list[str],
+    notes: list[str],
+) -> tuple[Material, ObjMaterialInfo]:
+    inf = ObjMaterialInfo(defined=mm is not None)
+    textured = override is not None or (mm is not None and mm.map_kd is not None)
+    # Kd is a linear reflectance that multiplies the texture (MTL spec: "the map_Kd value
+    # is multiplied by the Kd value"); with a texture and no Kd the texels pass unchanged.
+    if mm is not None and mm.kd is not None:
+        rgb = np.asarray(mm.kd, np.float32)
+    else:
+        rgb = np.full(3, 1.0 if textured else DEFAULT_KD, np.float32)
+    # d is opacity; Tr is ignored because writers disagree on its sense (MeshLab writes
+    # "Tr 1" for opaque materials, others write it as 1 - d).
+    alpha = float(mm.d) if mm is not None and mm.d is not None else 1.0
+    mat = Material(name=name, base_color=np.array([*rgb, alpha], np.float32))
+    if mm is not None:
+        inf.mtl_file = str(mm.mtl_file) if mm.mtl_file else None
+        if mm.ks is not None and not mm.pbr:
+            mat.specular = np.asarray(mm.ks, np.float32)
+        elif mm.ks is not None and mm.pbr:
+            notes.append(
+                f"material {name!r} is 'bsdf pbr' (nvdiffrec): its Ks packs roughness and "
+                "metalness, not a specular colour; specular off"
+            )
+        if mm.ns is not None:
+            mat.shininess = float(mm.ns)
+        if used and np.any(mat.specular > 0) and mat.shininess <= 0:
+            warnings.append(
+                f"{obj}: material {name!r} has Ks > 0 with Ns {mat.shininess:g}: "
+                "its highlight covers the whole surface"
+            )
+    if override is not None:
+        mat.texture = override
+        inf.texture_file = str(override_path)
+        inf.texture_size = override.size
+        return mat, inf
+    if mm is None or mm.map_kd is None:
+        return mat, inf
+
+    ref = mm.map_kd
+    base = mm.mtl_file.parent if mm.mtl_file else obj.parent
+    tex_path, fallback = resolve_texture_path(ref.file, base)
+    if fallback:
+        notes.append(fallback)
+    inf.texture_file = str(tex_path)
+    inf.texture_options = dict(ref.options)
+    ignored = sorted(set(ref.options) - {"-o", "-s"})
+    if ignored:
+        notes.append(f"material {name!r}: map_Kd options {' '.join(ignored)} ignored")
+    if "-t" in ref.options:
+        notes.append(f"material {name!r}: map_Kd turbulence (-t) ignored")
+    try:
+        mat.uv_transform = ref.uv_transform()
+    except ValueError:
+        warnings.append(f"{obj}: material {name!r}: bad -o/-s numbers in map_Kd, ignored")
+    if not used:
+        # Unused materials are listed but their textures are not decoded, so a missing
+        # texture of a material nothing uses is not an error.
+        inf.texture_size = image_size(tex_path) if tex_path.is_file() else None
+        return mat, inf
+    try:
+        mat.texture = cache.get(tex_path)
+        inf.texture_size = mat.texture.size
+    except TextureError as exc:
+        what = str(exc).split(": ", 1)[-1]
+        msg = f"{obj}: texture {tex_path} of material {name!r} ({what})"
+        if not allow_missing:
+            raise RendererError(msg) from None
+        mat.texture_missing = str(tex_path)
+        if mm.kd is None:
+            mat.base_color[:3] = DEFAULT_KD
+        warnings.append(msg + f"; rendering Kd {mat.base_color[:3].round(3).tolist()}")
+    return mat, inf
