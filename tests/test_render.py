@@ -1,0 +1,246 @@
+"""Rendered pixels against analytic expectations (EGL/llvmpipe, small frames)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from renderer.geometry import welded_vertex_normals
+from renderer.gl.draw import srgb_to_linear
+from renderer.model import Material, Mesh, Model, Texture
+from renderer.scene import fit_framing, load_scene
+from renderer.turntable import turntable_frames
+
+SMALL = {"width": 160, "height": 90, "duration": 1, "fps": 1}
+
+
+def srgb_byte(linear: float) -> int:
+    linear = min(max(linear, 0.0), 1.0)
+    encoded = linear * 12.92 if linear <= 0.0031308 else 1.055 * linear ** (1 / 2.4) - 0.055
+    return int(round(encoded * 255))
+
+
+def first_frame(model: Model, mode: str = "albedo", **overrides) -> np.ndarray:
+    options = {**SMALL, **overrides}
+    return next(iter(turntable_frames(model, mode, **options)))
+
+
+def quad_model(texture: np.ndarray | None, kd=(1.0, 1.0, 1.0), size=1.0) -> Model:
+    """A square in the z = 0 plane facing +z, UV (0,0) at its bottom-left corner."""
+    h = size / 2
+    positions = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], np.float32)
+    uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    faces = np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
+    tex = None if texture is None else Texture(texture, "<test>")
+    material = Material("m", np.array([*kd, 1.0], np.float32), tex)
+    return Model(Path("quad.obj"), [Mesh(positions, faces, 0, uvs)], [material])
+
+
+def rgba(image: np.ndarray) -> np.ndarray:
+    alpha = np.full(image.shape[:2] + (1,), 255, np.uint8)
+    return np.concatenate([image, alpha], axis=2)
+
+
+def project(model: Model, points: np.ndarray, scene) -> np.ndarray:
+    """Pixel coordinates (column, row from top) of model-space points at frame 0."""
+    f = fit_framing(model.bounds, scene)
+    clip = (f.projection_matrix() @ f.view_matrix() @ np.c_[points, np.ones(len(points))].T).T
+    ndc = clip[:, :2] / clip[:, 3:4]
+    col = (ndc[:, 0] + 1) / 2 * scene.width - 0.5
+    row = (1 - ndc[:, 1]) / 2 * scene.height - 0.5
+    return np.c_[col, row]
+
+
+def test_albedo_reproduces_texel_values():
+    rng = np.random.default_rng(1)
+    blocks = 8
+    colours = rng.integers(0, 256, (blocks, blocks, 3), dtype=np.uint8)
+    colours[0, 0] = (0, 1, 2)  # the dark end of sRGB, where approximations fail first
+    colours[0, 1] = (255, 254, 253)
+    # Each colour fills 4x4 texels, so bilinear magnification at a block's centre mixes only
+    # equal texels; a sample between two colours would (correctly) blend them.
+    texture = rgba(np.repeat(np.repeat(colours, 4, axis=0), 4, axis=1))
+    model = quad_model(texture)
+    scene = load_scene(**{**SMALL, **dict(width=320, height=320)})
+    frame = first_frame(model, width=320, height=320)
+    # Centre of each texel, in model space (row 0 of the image is the top, v = 1).
+    u = (np.arange(blocks) + 0.5) / blocks
+    uu, vv = np.meshgrid(u, 1 - u)
+    pts = np.c_[uu.ravel() - 0.5, vv.ravel() - 0.5, np.zeros(blocks * blocks)]
+    pixels = np.round(project(model, pts, scene)).astype(int)
+    got = frame[pixels[:, 1], pixels[:, 0]].astype(int)
+    assert np.abs(got - colours.reshape(-1, 3).astype(int)).max() <= 1
+
+
+def test_texture_orientation_four_colours():
+    # Image rows top-first: red | green over blue | white.
+    image = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 255]]], np.uint8)
+    model = quad_model(rgba(np.repeat(np.repeat(image, 8, axis=0), 8, axis=1)))
+    frame = first_frame(model, width=200, height=200)
+    scene = load_scene(**{**SMALL, **dict(width=200, height=200)})
+    quarter = 0.25
+    spots = np.array([[-quarter, quarter, 0], [quarter, quarter, 0],
+                      [-quarter, -quarter, 0], [quarter, -quarter, 0]])
+    pixels = np.round(project(model, spots, scene)).astype(int)
+    got = [tuple(frame[r, c]) for c, r in pixels]
+    assert got == [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 255)]
+
+
+def test_kd_only_material_renders_its_kd_in_albedo():
+    model = quad_model(None, kd=(0.5, 0.25, 0.0))
+    frame = first_frame(model)
+    centre = frame[45, 80].astype(int)
+    assert np.abs(centre - [srgb_byte(0.5), srgb_byte(0.25), 0]).max() <= 1
+
+
+def test_background_is_the_scene_colour():
+    frame = first_frame(quad_model(None), background=(10, 200, 33))
+    assert tuple(frame[0, 0]) == (10, 200, 33)
+
+
+def test_mipmaps_average_fine_stripes_in_linear_light():
+    stripes = np.zeros((256, 256, 3), np.uint8)
+    stripes[:, ::2] = 255
+    model = quad_model(rgba(stripes))
+    # 256 texels across about 50 pixels: minification by ~5, so trilinear mipmapping must
+    # give the linear-light mean 0.5, i.e. sRGB 188, not 128 (sRGB-space mean) nor aliasing.
+    frame = first_frame(model, width=90, height=90, margin=0.5)
+    centre = frame[35:55, 35:55].astype(int)
+    assert abs(centre.mean() - srgb_byte(0.5)) <= 3
+    assert centre.std() < 4
+
+
+def test_msaa_smooths_edges_and_can_be_switched_off():
+    model = quad_model(None, kd=(1.0, 1.0, 1.0))
+    tilted = Model(model.source, [Mesh(model.meshes[0].positions @ np.array(
+        trimesh.transformations.rotation_matrix(0.3, [0, 0, 1])[:3, :3].T, np.float32),
+        model.meshes[0].faces, 0)], model.materials)
+    levels_off = np.unique(first_frame(tilted, msaa=1, background=(0, 0, 0))[..., 0])
+    levels_on = np.unique(first_frame(tilted, msaa=4, background=(0, 0, 0))[..., 0])
+    assert set(levels_off) == {0, 255}
+    assert len(levels_on) > 2
+
+
+def white_sphere(subdivisions: int = 4) -> Model:
+    s = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return Model(Path("sphere.obj"), [Mesh(s.vertices.astype(np.float32),
+                                           s.faces.astype(np.uint32), 0)],
+                 [Material("white", np.ones(4, np.float32))])
+
+
+def test_brightest_point_of_white_sphere_faces_the_light():
+    model = white_sphere(5)
+    size = 241
+    scene = load_scene(**{**SMALL, **dict(width=size, height=size, msaa=1)})
+    frame = first_frame(model, "shaded", width=size, height=size, msaa=1).astype(float)
+    f = fit_framing(model.bounds, scene)
+    # The peak is a plateau of equal 8-bit values: take its centroid.
+    luminance = frame.sum(axis=2)
+    rows, cols = np.nonzero(luminance >= luminance.max() - 1)
+    row, col = rows.mean(), cols.mean()
+    # Back-project the brightest pixel onto the unit sphere, in camera space.
+    ndc = np.array([(col + 0.5) / size * 2 - 1, 1 - (row + 0.5) / size * 2])
+    tan_half = math.tan(math.radians(f.fov_y) / 2)
+    ray = np.array([ndc[0] * tan_half * f.aspect, ndc[1] * tan_half, -1.0])
+    ray /= np.linalg.norm(ray)
+    centre = np.array([0, 0, -f.distance])
+    b = ray @ centre
+    t = b - math.sqrt(b * b - (centre @ centre - 1))
+    normal = ray * t - centre
+    # Lambert from a point light at finite distance peaks where the normal points at the
+    # light position; that is within a few degrees of the light direction here.
+    to_light = f.light_position - ray * t
+    expected = to_light / np.linalg.norm(to_light)
+    angle = math.degrees(math.acos(np.clip(normal @ expected, -1, 1)))
+    assert angle < 4.0
+    tilt = math.degrees(math.atan2(-normal[0], normal[1]))
+    assert 0 < tilt < 30  # up and to the left
+
+
+def test_shaded_sphere_shows_ambient_where_unlit():
+    model = white_sphere(4)
+    frame = first_frame(model, "shaded", width=120, height=120, msaa=1,
+                        light_slant=25, background=(0, 0, 0))
+    lit = frame[frame.sum(axis=2) > 0]
+    darkest = lit[..., 0].min()
+    # The lower-right rim faces away from the light: only the ambient term remains.
+    assert abs(int(darkest) - srgb_byte(load_scene().light.ambient)) <= 2
+    assert lit[..., 0].max() >= srgb_byte(0.97)
+
+
+def split_along_seam(model: Model) -> Model:
+    """Duplicate the vertices of half the faces, as a UV seam does, and give them new UVs."""
+    mesh = model.meshes[0]
+    positions, faces = mesh.positions, mesh.faces
+    right = positions[faces].mean(axis=1)[:, 0] > 0
+    new_positions = [positions]
+    remapped = faces.copy()
+    used = np.unique(faces[right])
+    index = np.full(len(positions), -1)
+    index[used] = np.arange(len(used)) + len(positions)
+    remapped[right] = index[faces[right]]
+    new_positions.append(positions[used])
+    positions = np.concatenate(new_positions)
+    uvs = np.zeros((len(positions), 2), np.float32)
+    uvs[len(mesh.positions):] = 0.5
+    return Model(model.source, [Mesh(positions, remapped.astype(np.uint32), 0, uvs)],
+                 model.materials)
+
+
+def test_seam_copies_get_identical_normals_and_no_crease():
+    whole = white_sphere(3)
+    seamed = split_along_seam(whole)
+    assert len(seamed.meshes[0].positions) > len(whole.meshes[0].positions)
+    normals = welded_vertex_normals(seamed)[0]
+    n_orig = len(whole.meshes[0].positions)
+    copied = np.unique(seamed.meshes[0].faces[seamed.meshes[0].faces >= n_orig])
+    originals = [np.flatnonzero((whole.meshes[0].positions == p).all(axis=1))[0]
+                 for p in seamed.meshes[0].positions[copied]]
+    assert normals[copied] == pytest.approx(normals[originals], abs=1e-6)
+    a = first_frame(whole, "shaded", width=120, height=120).astype(int)
+    b = first_frame(seamed, "shaded", width=120, height=120).astype(int)
+    assert np.abs(a - b).max() <= 1
+
+
+def test_specular_only_where_ks_and_switchable():
+    model = white_sphere(4)
+    model.materials[0].base_color = np.array([0.2, 0.2, 0.2, 1.0], np.float32)
+    matte = first_frame(model, "shaded", width=120, height=120).astype(int)
+    model.materials[0].specular = np.array([0.5, 0.5, 0.5], np.float32)
+    model.materials[0].shininess = 40.0
+    glossy = first_frame(model, "shaded", width=120, height=120).astype(int)
+    off = first_frame(model, "shaded", width=120, height=120, light_specular=False).astype(int)
+    assert glossy.max() > matte.max() + 50
+    assert np.abs(off - matte).max() == 0
+
+
+def test_turntable_frame_order_counter_clockwise():
+    # A cube whose -X face is red, everything else blue: after a quarter turn
+    # counter-clockwise seen from above, the -X face faces the camera.
+    box = trimesh.creation.box()
+    positions = box.vertices[box.faces].reshape(-1, 3).astype(np.float32)
+    faces = np.arange(len(positions), dtype=np.uint32).reshape(-1, 3)
+    normals = np.repeat(box.face_normals, 3, axis=0)
+    colours = np.where(normals[:, :1] < -0.5, [[1, 0, 0, 1]], [[0, 0, 1, 1]]).astype(np.float32)
+    model = Model(Path("box.obj"), [Mesh(positions, faces, 0, colors=colours)],
+                  [Material("m", np.ones(4, np.float32))])
+    frames = list(turntable_frames(model, "albedo", width=64, height=64, duration=4, fps=1))
+    assert len(frames) == 4
+    assert tuple(frames[0][32, 32]) == (0, 0, 255)
+    assert tuple(frames[1][32, 32]) == (255, 0, 0)
+
+
+def test_full_hd_frame():
+    frame = first_frame(white_sphere(3), "shaded", width=1920, height=1080)
+    assert frame.shape == (1080, 1920, 3) and frame.dtype == np.uint8
+    assert tuple(frame[0, 0]) == (128, 128, 128)
+    assert frame[540, 960].sum() > 3 * 128
+
+
+def test_srgb_decoding_formula():
+    assert srgb_to_linear(np.array([0.0, 0.04045, 1.0])) == pytest.approx(
+        [0.0, 0.04045 / 12.92, 1.0])
