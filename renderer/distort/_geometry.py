@@ -1,0 +1,65 @@
+"""Helpers shared by the geometry distortions: welding split vertices back together."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..model import Mesh, Model
+
+
+def weld(positions_list: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Merge vertices with bit-identical positions across all given arrays.
+
+    Loaders split a vertex wherever its UV (or material) changes, so one surface point can
+    appear several times. Operations that move vertices must move those copies together or
+    the surface tears; they work on the welded points and scatter the result back.
+
+    Returns the unique points (float64) and, per input array, the index of each vertex's point.
+    """
+    counts = [len(p) for p in positions_list]
+    stacked = np.concatenate([np.asarray(p, np.float32) for p in positions_list], axis=0)
+    # +0.0 turns -0.0 into 0.0, so the two spellings of zero weld as the same point.
+    stacked = stacked + np.float32(0.0)
+    unique, inverse = np.unique(stacked, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    splits = np.cumsum(counts)[:-1]
+    return unique.astype(np.float64), list(np.split(inverse, splits))
+
+
+def welded_faces(model: Model) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """All triangles of the model on welded points: (points, faces (F, 3) int64, index maps)."""
+    points, maps = weld([m.positions for m in model.meshes])
+    faces = [maps[i][np.asarray(m.faces, np.int64)] for i, m in enumerate(model.meshes)]
+    all_faces = np.concatenate(faces, axis=0) if faces else np.zeros((0, 3), np.int64)
+    return points, all_faces, maps
+
+
+def unique_point_count(model: Model) -> int:
+    """Number of distinct vertex positions: what a mesh's "vertex count" means in the study."""
+    if not model.meshes:
+        return 0
+    points, _ = weld([m.positions for m in model.meshes])
+    return int(len(points))
+
+
+def with_positions(model: Model, new_positions: list[np.ndarray]) -> Model:
+    """Copy of the model with new positions per mesh; file normals no longer match, drop them."""
+    meshes = [
+        replace(m, positions=np.ascontiguousarray(p, np.float32), normals=None)
+        for m, p in zip(model.meshes, new_positions, strict=True)
+    ]
+    return replace(model, meshes=meshes, warnings=list(model.warnings))
+
+
+def boundary_edges(faces: np.ndarray) -> np.ndarray:
+    """(B, 2) undirected edges used by exactly one triangle."""
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
+    edges = np.sort(edges, axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    return unique[counts == 1]
+
+
+def mesh_copy(mesh: Mesh, **changes: object) -> Mesh:
+    return replace(mesh, **changes)

@@ -1,0 +1,64 @@
+"""The study's distortion table (Table II) as data: ``MODEL:ID`` -> operation parameters."""
+
+from __future__ import annotations
+
+import tomllib
+from functools import lru_cache
+from typing import Any
+
+from ..errors import RendererError, UsageError
+from ..resources import scene_preset_path
+
+PRESET_FILE = "guo2016_distortions"
+OPERATIONS = ("quantize", "simplify", "smooth", "jpeg", "subsample")
+ID_ORDER = ("L", "Si", "Q", "J", "Su")
+
+
+@lru_cache(maxsize=1)
+def presets() -> dict[str, dict[str, dict[str, Any]]]:
+    """{model: {ID: {operation: value}}} as shipped in scenes/guo2016_distortions.toml."""
+    path = scene_preset_path(PRESET_FILE)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise RendererError(f"{path}: cannot read distortion presets ({exc})") from None
+    models = data.get("models", {})
+    for model, table in models.items():
+        for ident, ops in table.items():
+            unknown = set(ops) - set(OPERATIONS)
+            if unknown:
+                raise RendererError(
+                    f"{path}: preset {model}:{ident} has unknown operation(s) {sorted(unknown)}")
+    return models
+
+
+def _sort_key(ident: str) -> tuple[int, str]:
+    letters = ident.rstrip("0123456789")
+    rank = ID_ORDER.index(letters) if letters in ID_ORDER else len(ID_ORDER)
+    return rank, ident[len(letters):].zfill(4)
+
+
+def preset(name: str) -> dict[str, Any]:
+    """Parameters of ``MODEL:ID`` (case-insensitive), e.g. ``squirrel:Q3`` -> {'quantize': 8}."""
+    model, sep, ident = name.partition(":")
+    table = presets()
+    if not sep or not model or not ident:
+        raise UsageError(f"preset {name!r}: expected MODEL:ID, e.g. squirrel:Q3")
+    models = {m.lower(): m for m in table}
+    if model.lower() not in models:
+        raise UsageError(f"preset {name!r}: unknown model; choose from {', '.join(table)}")
+    ids = {i.lower(): i for i in table[models[model.lower()]]}
+    if ident.lower() not in ids:
+        raise UsageError(f"preset {name!r}: unknown distortion ID; choose from "
+                         f"{', '.join(sorted(ids.values(), key=_sort_key))}")
+    return dict(table[models[model.lower()]][ids[ident.lower()]])
+
+
+def preset_lines() -> list[str]:
+    """One line per preset, ``model:ID  operation=value``, in Table II's order."""
+    lines = []
+    for model, table in presets().items():
+        for ident in sorted(table, key=_sort_key):
+            ops = " ".join(f"{k}={v}" for k, v in table[ident].items())
+            lines.append(f"{model}:{ident}\t{ops}")
+    return lines

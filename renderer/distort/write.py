@@ -1,0 +1,294 @@
+"""Write a Model back to disk: OBJ + MTL + texture files, or a self-contained GLB.
+
+Both writers bake ``Material.uv_transform`` into the UVs, keep every material (also ones no
+triangle uses) and write each mesh as its own ``usemtl`` group / glTF primitive, so a loader
+gets the same meshes, materials and textures back.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import shutil
+import struct
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from ..model import Material, Mesh, Model, Texture
+from ._geometry import weld
+from .texture import EncodedTexture
+
+
+def _baked_uvs(mesh: Mesh, material: Material | None) -> np.ndarray | None:
+    if mesh.uvs is None:
+        return None
+    uv = np.asarray(mesh.uvs, np.float64)
+    if material is None or np.allclose(material.uv_transform, np.eye(3)):
+        return uv
+    m = np.asarray(material.uv_transform, np.float64)
+    homogeneous = np.concatenate([uv, np.ones((len(uv), 1))], axis=1) @ m.T
+    return homogeneous[:, :2] / homogeneous[:, 2:3]
+
+
+def _safe_name(name: str, fallback: str) -> str:
+    cleaned = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or fallback
+    return cleaned
+
+
+def _unique(name: str, taken: set[str]) -> str:
+    candidate, n = name, 1
+    while candidate.lower() in taken:
+        stem, dot, ext = name.rpartition(".")
+        candidate = f"{stem}_{n}.{ext}" if dot else f"{name}_{n}"
+        n += 1
+    taken.add(candidate.lower())
+    return candidate
+
+
+def _texture_payload(tex: Texture, pristine: set[int]) -> tuple[bytes | Path, str, str]:
+    """(bytes or file to copy, suffix, mime type) of one texture.
+
+    A texture the distortions did not touch keeps its original file byte for byte; a new
+    JPEG keeps its exact stream; anything else is stored losslessly as PNG.
+    """
+    if isinstance(tex, EncodedTexture):
+        return tex.encoded, tex.suffix, tex.mime
+    source = Path(tex.source)
+    if id(tex) in pristine and source.is_file():
+        suffix = source.suffix.lower()
+        mime = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png"}.get(suffix)
+        if mime is not None:
+            return source, suffix, mime
+    buffer = io.BytesIO()
+    image = np.ascontiguousarray(tex.image)
+    if int(image[..., 3].min()) == 255:
+        Image.fromarray(image[..., :3], "RGB").save(buffer, format="PNG")
+    else:
+        Image.fromarray(image, "RGBA").save(buffer, format="PNG")
+    return buffer.getvalue(), ".png", "image/png"
+
+
+def _texture_stem(tex: Texture) -> str:
+    name = tex.source.split("#")[-1] if "#" in tex.source else Path(tex.source).stem
+    return _safe_name(Path(name).stem if "#" not in tex.source else name, "texture")
+
+
+def _fmt(values: np.ndarray) -> str:
+    return " ".join(f"{float(v):.9g}" for v in values)
+
+
+def write_obj(model: Model, folder: Path, stem: str, *, pristine: set[int] = frozenset(),
+              write_normals: bool = True) -> tuple[list[str], dict[int, str]]:
+    """Write ``stem.obj``, ``stem.mtl`` and the textures into ``folder``.
+
+    Returns the file names written and, per texture (by id), its file name.
+    """
+    folder = Path(folder)
+    files: list[str] = []
+    taken: set[str] = {f"{stem}.obj".lower(), f"{stem}.mtl".lower()}
+    texture_files: dict[int, str] = {}
+    for material in model.materials:
+        tex = material.texture
+        if tex is None or id(tex) in texture_files:
+            continue
+        payload, suffix, _ = _texture_payload(tex, pristine)
+        name = _unique(_texture_stem(tex) + suffix, taken)
+        if isinstance(payload, Path):
+            shutil.copyfile(payload, folder / name)
+        else:
+            (folder / name).write_bytes(payload)
+        texture_files[id(tex)] = name
+        files.append(name)
+
+    material_names = []
+    used_names: set[str] = set()
+    for k, material in enumerate(model.materials):
+        material_names.append(_unique(_safe_name(material.name, f"material_{k}"), used_names))
+    mtl = []
+    for material, name in zip(model.materials, material_names, strict=True):
+        kd = np.asarray(material.base_color, np.float64)
+        mtl.append(f"newmtl {name}")
+        mtl.append(f"Kd {_fmt(kd[:3])}")
+        mtl.append(f"d {float(kd[3]):.9g}")
+        ks = np.asarray(material.specular, np.float64)
+        mtl.append(f"Ks {_fmt(ks)}")
+        mtl.append(f"Ns {float(material.shininess):.9g}")
+        mtl.append("illum 2" if ks.any() else "illum 1")
+        if material.texture is not None:
+            mtl.append(f"map_Kd {texture_files[id(material.texture)]}")
+        mtl.append("")
+    (folder / f"{stem}.mtl").write_text("\n".join(mtl), encoding="utf-8")
+
+    meshes = list(model.meshes)
+    points, point_maps = weld([m.positions for m in meshes]) if meshes else (np.zeros((0, 3)), [])
+    uv_list = [_baked_uvs(m, model.materials[m.material] if m.material < len(model.materials)
+                          else None) for m in meshes]
+    uv_present = [u for u in uv_list if u is not None]
+    uv_points, uv_maps_present = (weld([np.c_[u, np.zeros(len(u))] for u in uv_present])
+                                  if uv_present else (np.zeros((0, 3)), []))
+    uv_maps: list[np.ndarray | None] = []
+    it = iter(uv_maps_present)
+    for u in uv_list:
+        uv_maps.append(None if u is None else next(it))
+    normals_present = write_normals and all(m.normals is not None for m in meshes) and meshes
+    if normals_present:
+        n_points, n_maps = weld([m.normals for m in meshes])
+
+    out = io.StringIO()
+    out.write(f"# written by distort-mesh\nmtllib {stem}.mtl\n")
+    colors = None
+    if any(m.colors is not None for m in meshes):
+        colors = np.ones((len(points), 4), np.float64)
+        for m, idx in zip(meshes, point_maps, strict=True):
+            if m.colors is not None:
+                colors[idx] = np.asarray(m.colors, np.float64)
+    if len(points):
+        data = points if colors is None else np.concatenate([points, colors[:, :3]], axis=1)
+        fmt = "v " + " ".join(["%.9g"] * data.shape[1])
+        np.savetxt(out, data, fmt=fmt)
+    if len(uv_points):
+        np.savetxt(out, uv_points[:, :2], fmt="vt %.9g %.9g")
+    if normals_present:
+        np.savetxt(out, n_points, fmt="vn %.9g %.9g %.9g")
+    for k, mesh in enumerate(meshes):
+        faces = np.asarray(mesh.faces, np.int64)
+        if not len(faces):
+            continue
+        name = material_names[mesh.material] if mesh.material < len(material_names) else None
+        out.write(f"g {stem}_{k}\n")
+        if name is not None:
+            out.write(f"usemtl {name}\n")
+        cols = [point_maps[k][faces] + 1]
+        pattern = "%d"
+        uv_map = uv_maps[k]
+        if uv_map is not None:
+            cols.append(uv_map[faces] + 1)
+            pattern += "/%d"
+        if normals_present:
+            cols.append(n_maps[k][faces] + 1)
+            pattern += "//%d" if uv_map is None else "/%d"
+        table = np.stack(cols, axis=2).reshape(len(faces), -1)
+        np.savetxt(out, table, fmt="f " + " ".join([pattern] * 3))
+    (folder / f"{stem}.obj").write_text(out.getvalue(), encoding="utf-8")
+    return [f"{stem}.obj", f"{stem}.mtl", *files], texture_files
+
+
+# glTF constants
+_FLOAT, _UINT = 5126, 5125
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+
+def write_glb(model: Model, path: Path, *, pristine: set[int] = frozenset(),
+              write_normals: bool = True) -> tuple[list[str], dict[int, str]]:
+    """Write the model as one binary glTF 2.0 file with embedded textures.
+
+    Returns the file written and, per texture (by id), where it is stored ('<glb>#imageN').
+    """
+    blob = bytearray()
+    views: list[dict] = []
+    accessors: list[dict] = []
+
+    def add_view(data: bytes, target: int | None = None) -> int:
+        while len(blob) % 4:
+            blob.append(0)
+        view: dict = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        blob.extend(data)
+        views.append(view)
+        return len(views) - 1
+
+    def add_accessor(array: np.ndarray, kind: str, component: int, target: int,
+                     bounds: bool = False) -> int:
+        view = add_view(array.tobytes(), target)
+        acc: dict = {"bufferView": view, "componentType": component,
+                     "count": int(array.shape[0]), "type": kind}
+        if bounds:
+            acc["min"] = [float(x) for x in array.min(axis=0)]
+            acc["max"] = [float(x) for x in array.max(axis=0)]
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    images, textures, texture_index = [], [], {}
+    texture_names: dict[int, str] = {}
+    for material in model.materials:
+        tex = material.texture
+        if tex is None or id(tex) in texture_index:
+            continue
+        payload, _, mime = _texture_payload(tex, pristine)
+        data = payload.read_bytes() if isinstance(payload, Path) else payload
+        images.append({"bufferView": add_view(data), "mimeType": mime,
+                       "name": _texture_stem(tex)})
+        textures.append({"source": len(images) - 1, "sampler": 0})
+        texture_index[id(tex)] = len(textures) - 1
+        texture_names[id(tex)] = f"{path.name}#image{len(images) - 1}"
+
+    materials = []
+    for material in model.materials:
+        color = [float(x) for x in np.asarray(material.base_color, np.float64)]
+        pbr: dict = {"baseColorFactor": color, "metallicFactor": 0.0, "roughnessFactor": 1.0}
+        if material.texture is not None:
+            pbr["baseColorTexture"] = {"index": texture_index[id(material.texture)]}
+        entry: dict = {"name": material.name, "pbrMetallicRoughness": pbr}
+        if color[3] < 1.0:
+            entry["alphaMode"] = "BLEND"
+        materials.append(entry)
+
+    primitives = []
+    for mesh in model.meshes:
+        if not len(mesh.faces):
+            continue
+        attributes = {"POSITION": add_accessor(
+            np.ascontiguousarray(mesh.positions, np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER,
+            bounds=True)}
+        material = model.materials[mesh.material] if mesh.material < len(model.materials) \
+            else None
+        uv = _baked_uvs(mesh, material)
+        if uv is not None:
+            # glTF puts v = 0 at the top of the image; the model keeps OBJ's v-up.
+            flipped = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1).astype(np.float32)
+            attributes["TEXCOORD_0"] = add_accessor(flipped, "VEC2", _FLOAT, _ARRAY_BUFFER)
+        if write_normals and mesh.normals is not None:
+            attributes["NORMAL"] = add_accessor(
+                np.ascontiguousarray(mesh.normals, np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER)
+        if mesh.colors is not None:
+            attributes["COLOR_0"] = add_accessor(
+                np.ascontiguousarray(mesh.colors, np.float32), "VEC4", _FLOAT, _ARRAY_BUFFER)
+        indices = add_accessor(np.ascontiguousarray(mesh.faces, np.uint32).reshape(-1),
+                               "SCALAR", _UINT, _ELEMENT_ARRAY_BUFFER)
+        primitive: dict = {"attributes": attributes, "indices": indices, "mode": 4}
+        if material is not None:
+            primitive["material"] = int(mesh.material)
+        primitives.append(primitive)
+
+    gltf: dict = {
+        "asset": {"version": "2.0", "generator": "distort-mesh"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "name": path.stem}],
+        "meshes": [{"primitives": primitives, "name": path.stem}],
+        "materials": materials,
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": len(blob)}],
+    }
+    if images:
+        gltf["images"] = images
+        gltf["textures"] = textures
+        gltf["samplers"] = [{"magFilter": 9729, "minFilter": 9987,
+                             "wrapS": 10497, "wrapT": 10497}]
+    while len(blob) % 4:
+        blob.append(0)
+    text = json.dumps(gltf, separators=(",", ":")).encode("utf-8")
+    text += b" " * (-len(text) % 4)
+    total = 12 + 8 + len(text) + 8 + len(blob)
+    with open(path, "wb") as fh:
+        fh.write(struct.pack("<III", 0x46546C67, 2, total))
+        fh.write(struct.pack("<II", len(text), 0x4E4F534A))
+        fh.write(text)
+        fh.write(struct.pack("<II", len(blob), 0x004E4942))
+        fh.write(bytes(blob))
+    return [path.name], texture_names
