@@ -117,6 +117,10 @@ def inspect_model(
     differs from ours and which file statements were ignored; ``warnings`` are the Model's.
     """
     model, info = _load(path, texture, allow_missing_textures, max_texture_size)
+    if info.get("format") in ("gltf", "glb"):
+        from .gltf import check_with_trimesh
+
+        info.setdefault("notes", []).extend(check_with_trimesh(model))
     faces_per = np.zeros(len(model.materials), np.int64)
     verts_per = np.zeros(len(model.materials), np.int64)
     for m in model.meshes:
