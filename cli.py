@@ -34,10 +34,95 @@ def _run(prog: str, body: Callable[[], int | None]) -> int:
         return 1
 
 
+def _render_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="render-turntable",
+        description="Render the turntable stimulus clip of a textured model (Guo et al. 2016).")
+    p.add_argument("model", nargs="?", help="OBJ, glTF or GLB file")
+    p.add_argument("--demo", action="store_true", help="render the built-in demo model")
+    p.add_argument("--inspect", action="store_true",
+                   help="print materials, textures, counts and bounding box, render nothing")
+    p.add_argument("--mode", choices=["shaded", "albedo", "both"], default="shaded")
+    p.add_argument("-o", "--output", help="output clip, or a folder ending in '/'")
+    p.add_argument("--scene", help="scene preset name or TOML path (default guo2016)")
+    p.add_argument("--width", type=int)
+    p.add_argument("--height", type=int)
+    p.add_argument("--duration", type=float, help="seconds")
+    p.add_argument("--fps", type=float)
+    p.add_argument("--degrees", type=float, help="rotation over the whole clip")
+    p.add_argument("--up", choices=["y", "z"], help="the model's vertical axis")
+    p.add_argument("--msaa", type=int, help="samples per pixel (1 = off)")
+    p.add_argument("--normals", choices=["computed", "file"])
+    p.add_argument("--camera-from", metavar="SIDECAR",
+                   help="reuse camera, light and rotation centre of another clip's .json")
+    p.add_argument("--codec", choices=["h264", "h264-lossless", "ffv1", "png"], default="h264")
+    p.add_argument("--crf", type=int, default=18, help="x264 constant rate factor (h264)")
+    p.add_argument("--preset", default="medium", help="x264 preset (h264)")
+    p.add_argument("--backend", choices=["auto", "egl", "osmesa"], default="auto")
+    p.add_argument("--texture", help="texture for an OBJ without mtllib")
+    p.add_argument("--allow-missing-textures", action="store_true",
+                   help="render Kd with a warning where a texture is missing")
+    p.add_argument("--json", action="store_true", help="print the sidecars (a JSON list)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no warnings")
+    return p
+
+
 def main_render(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="render-turntable")
+    parser = _render_parser()
     args = parser.parse_args(argv)
-    raise SystemExit(_run(parser.prog, lambda: 0))
+    if args.demo == bool(args.model):
+        parser.error("give a MODEL file or --demo (not both)")
+
+    def body() -> int:
+        import json
+
+        from renderer.load import inspect_model
+        from renderer.turntable import render_turntables
+
+        if args.demo:
+            from renderer.turntable import demo_model_path
+
+            model_path = demo_model_path()
+        else:
+            model_path = args.model
+        if args.inspect:
+            report = inspect_model(model_path, texture=args.texture,
+                                   allow_missing_textures=args.allow_missing_textures)
+            print(json.dumps(report, indent=2) if args.json else _format_inspect(report))
+            return 0
+        modes = ("shaded", "albedo") if args.mode == "both" else (args.mode,)
+        sidecars = render_turntables(
+            model_path, modes, args.output, args.scene, codec=args.codec, crf=args.crf,
+            preset=args.preset, camera_from=args.camera_from, backend=args.backend,
+            texture=args.texture, allow_missing_textures=args.allow_missing_textures,
+            progress=False if args.quiet else None, width=args.width, height=args.height,
+            duration=args.duration, fps=args.fps, degrees=args.degrees, up=args.up,
+            msaa=args.msaa, normals=args.normals)
+        for info in sidecars:
+            if not args.quiet:
+                for warning in info["warnings"]:
+                    print(f"{parser.prog}: warning: {warning}", file=sys.stderr)
+                if not args.json:
+                    print(f"{info['clip']}: {info['frames']} frames "
+                          f"{info['width']}x{info['height']} {info['mode']}", file=sys.stderr)
+        if args.json:
+            print(json.dumps(sidecars, indent=2))
+        return 0
+
+    raise SystemExit(_run(parser.prog, body))
+
+
+def _format_inspect(report: dict) -> str:
+    import json
+
+    lines = []
+    for key, value in report.items():
+        if isinstance(value, list) and value and isinstance(value[0], dict):
+            lines.append(f"{key}:")
+            lines.extend(f"  - {json.dumps(item)}" for item in value)
+        else:
+            lines.append(f"{key}: {json.dumps(value) if not isinstance(value, str) else value}")
+    return "\n".join(lines)
 
 
 def main_score(argv: Sequence[str] | None = None) -> int:

@@ -38,13 +38,19 @@ def atomic_path(final: Path | str, *, is_dir: bool = False) -> Iterator[Path]:
         raise RendererError(f"{final}: cannot create output folder ({exc.strerror})") from None
     check_writable_dir(parent)
     try:
+        # mkstemp/mkdtemp create private entries; outputs get the permissions of any file
+        # or folder the user creates.
+        umask = os.umask(0)
+        os.umask(umask)
         if is_dir:
             tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".part", dir=parent))
+            os.chmod(tmp, 0o777 & ~umask)
         else:
             fd, name = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=f".part{final.suffix}",
                                         dir=parent)
             os.close(fd)
             tmp = Path(name)
+            os.chmod(tmp, 0o666 & ~umask)
     except OSError as exc:
         raise RendererError(f"{final}: cannot write output ({exc.strerror})") from None
     try:

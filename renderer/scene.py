@@ -231,7 +231,7 @@ class Framing:
                 "near": self.near,
                 "far": self.far,
                 "distance": self.distance,
-                "fitted_radius": self.radius,
+                "bounding_radius": self.radius,
                 "view_matrix": self.view_matrix().tolist(),
                 "projection_matrix": self.projection_matrix().tolist(),
             },
@@ -254,7 +254,7 @@ class Framing:
         cam, rot, light = sidecar["camera"], sidecar["rotation"], sidecar["light"]
         return cls(
             center=np.array(rot["center"], float),
-            radius=float(cam["fitted_radius"]),
+            radius=float(cam["bounding_radius"]),
             up=str(cam["up"]),
             eye=np.array(cam["position"], float),
             fov_y=float(cam["fov_y"]),

@@ -235,3 +235,24 @@ def render_turntable(model_or_path: Model | str | Path, mode: str = "shaded",
     ``modes=('shaded', 'albedo')``.
     """
     return render_turntables(model_or_path, (mode,), out, scene, **options)[0]
+
+
+def demo_model_path() -> Path:
+    """The built-in demo model, generated on first use into the user's cache folder."""
+    import os
+
+    from .demo import write_demo_model
+
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    folder = cache / "mesh-turntable" / f"demo-{__version__}"
+    marker = folder / "complete"
+    if not marker.is_file():
+        from .atomic import atomic_path
+
+        with atomic_path(folder, is_dir=True) as tmp:
+            write_demo_model(tmp)
+            (tmp / "complete").write_text("ok\n")
+    objs = sorted(folder.glob("*.obj"))
+    if not objs:
+        raise RendererError(f"{folder}: demo model cache holds no .obj file; delete the folder")
+    return objs[0]
