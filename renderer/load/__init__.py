@@ -150,9 +150,12 @@ def inspect_model(
         }
         if not np.allclose(mat.uv_transform, np.eye(3)):
             entry["uv_transform"] = np.round(mat.uv_transform, 6).tolist()
-        for key in ("texcoord", "mtl_file", "texture_options", "defined"):
-            if e is not None and hasattr(e, key) and getattr(e, key) not in (None, {}, True):
-                entry[key] = getattr(e, key)
+        for key in ("texcoord", "mtl_file", "texture_options"):
+            value = getattr(e, key, None)
+            if value is not None and value != {}:
+                entry[key] = value
+        if getattr(e, "defined", True) is False:
+            entry["defined"] = False
         mats.append(entry)
     lo, hi = model.bounds
     return {

@@ -324,7 +324,8 @@ def load_gltf(
         roots = [i for i in range(len(nodes)) if i not in children]
     groups: dict[tuple[int, bool, bool, bool], list[dict[str, np.ndarray]]] = {}
     local_cache: dict[tuple[int, int], dict[str, np.ndarray] | None] = {}
-    stack = [(int(r), np.eye(4), 0) for r in roots]
+    # Depth-first in document order, so batches concatenate instances predictably.
+    stack = [(int(r), np.eye(4), 0) for r in reversed(roots)]
     visited = 0
     while stack:
         ni, parent, depth = stack.pop()
@@ -336,7 +337,7 @@ def load_gltf(
         except IndexError:
             raise RendererError(f"{path}: node {ni} does not exist") from None
         world = parent @ _node_matrix(node)
-        stack.extend((int(c), world, depth + 1) for c in node.get("children", []))
+        stack.extend((int(c), world, depth + 1) for c in reversed(node.get("children", [])))
         if "mesh" not in node:
             continue
         try:
