@@ -139,8 +139,10 @@ def default_output(model: Model, mode: str, out: str | Path | None, codec: str,
     stem = f"{model.source.stem}_{mode}"
     if out is None:
         return Path(stem + suffix)
+    # Path() drops a trailing slash, which is how the user says "a folder, maybe new".
+    wants_folder = str(out).endswith(("/", "\\"))
     out = Path(out)
-    if str(out).endswith(("/", "\\")) or out.is_dir():
+    if wants_folder or out.is_dir():
         return out / (stem + suffix)
     if several_modes:
         return out.with_name(f"{out.stem}_{mode}{out.suffix or suffix}")
