@@ -19,13 +19,32 @@ def weld(positions_list: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]
     Returns the unique points (float64) and, per input array, the index of each vertex's point.
     """
     counts = [len(p) for p in positions_list]
-    stacked = np.concatenate([np.asarray(p, np.float32) for p in positions_list], axis=0)
-    # +0.0 turns -0.0 into 0.0, so the two spellings of zero weld as the same point.
-    stacked = stacked + np.float32(0.0)
-    unique, inverse = np.unique(stacked, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    stacked = np.concatenate([np.asarray(p, np.float32).reshape(-1, 3)
+                              for p in positions_list], axis=0)
+    unique, inverse = unique_rows(stacked)
     splits = np.cumsum(counts)[:-1]
     return unique.astype(np.float64), list(np.split(inverse, splits))
+
+
+def unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of a float array and the index of each input row among them.
+
+    Rows are compared as raw bytes (one 1-D sort of fixed-size records), which is much
+    faster than numpy's unique(axis=0); +0.0 first turns -0.0 into 0.0 so both spellings of
+    zero count as the same value.
+    """
+    rows = np.ascontiguousarray(rows + rows.dtype.type(0.0))
+    record = np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))
+    unique, inverse = np.unique(rows.view(record).ravel(), return_inverse=True)
+    return unique.view(rows.dtype).reshape(-1, rows.shape[1]), inverse.reshape(-1)
+
+
+def edge_keys(faces: np.ndarray, n: int) -> np.ndarray:
+    """One int64 key lo * n + hi per triangle side (3F keys, sides in face order)."""
+    f = np.asarray(faces, np.int64)
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    return np.minimum(a, b) * n + np.maximum(a, b)
 
 
 def welded_faces(model: Model) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -55,10 +74,12 @@ def with_positions(model: Model, new_positions: list[np.ndarray]) -> Model:
 
 def boundary_edges(faces: np.ndarray) -> np.ndarray:
     """(B, 2) undirected edges used by exactly one triangle."""
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
-    edges = np.sort(edges, axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
-    return unique[counts == 1]
+    if not len(faces):
+        return np.zeros((0, 2), np.int64)
+    n = int(np.max(faces)) + 1
+    keys, counts = np.unique(edge_keys(faces, n), return_counts=True)
+    single = keys[counts == 1]
+    return np.stack([single // n, single % n], axis=1)
 
 
 def mesh_copy(mesh: Mesh, **changes: object) -> Mesh:

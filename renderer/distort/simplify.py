@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import RendererError
 from ..model import Mesh, Model
-from ._geometry import boundary_edges, weld
+from ._geometry import boundary_edges, unique_rows, weld
 
 METHODS = ("texture", "plain")
 
@@ -99,7 +99,7 @@ def _read_back(ms: Any, texture_aware: bool) -> tuple[np.ndarray, np.ndarray, np
         return points[used], inverse.reshape(-1, 3), None
     wedges = m.wedge_tex_coord_matrix().reshape(-1, 2)
     key = np.concatenate([faces.reshape(-1, 1).astype(np.float64), wedges], axis=1)
-    unique, inverse = np.unique(key, axis=0, return_inverse=True)
+    unique, inverse = unique_rows(key)
     return points[unique[:, 0].astype(np.int64)], inverse.reshape(-1, 3), unique[:, 1:]
 
 
@@ -118,6 +118,11 @@ def simplify(model: Model, fraction: float, *, method: str = "texture") -> tuple
     sizes, capacity, sets = [], [], []
     for mesh in meshes:
         aware = texture_aware and mesh.uvs is not None
+        if not len(mesh.faces):
+            sizes.append(0)
+            capacity.append(0)
+            sets.append(None)
+            continue
         ms = _mesh_set(mesh, aware)
         cur = ms.current_mesh()
         faces = cur.face_matrix().astype(np.int64)
@@ -132,16 +137,25 @@ def simplify(model: Model, fraction: float, *, method: str = "texture") -> tuple
     shares = _allocate(sizes, capacity, before - target)
 
     new_meshes = []
-    for mesh, (ms, aware, _n, nfaces), remove in zip(meshes, sets, shares, strict=True):
+    for mesh, entry, remove in zip(meshes, sets, shares, strict=True):
+        if entry is None:
+            new_meshes.append(mesh)
+            continue
+        ms, aware, _n, nfaces = entry
         if remove > 0:
             params = dict(MESHLAB_PARAMETERS)
-            if aware:
-                ms.meshing_decimation_quadric_edge_collapse_with_texture(
-                    targetfacenum=max(1, nfaces - 2 * remove), **params)
-            else:
-                params.pop("extratcoordw")
-                ms.meshing_decimation_quadric_edge_collapse(
-                    targetfacenum=max(1, nfaces - 2 * remove), autoclean=True, **params)
+            try:
+                if aware:
+                    ms.meshing_decimation_quadric_edge_collapse_with_texture(
+                        targetfacenum=max(1, nfaces - 2 * remove), **params)
+                else:
+                    params.pop("extratcoordw")
+                    ms.meshing_decimation_quadric_edge_collapse(
+                        targetfacenum=max(1, nfaces - 2 * remove), autoclean=True, **params)
+            except Exception as exc:  # pymeshlab raises its own exception type
+                detail = " ".join(str(exc).split())
+                raise RendererError(
+                    f"{model.source}: quadric simplification failed ({detail})") from None
         points, faces, uvs = _read_back(ms, aware)
         colors = None
         if mesh.colors is not None:

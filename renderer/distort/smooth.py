@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model import Model
-from ._geometry import boundary_edges, welded_faces, with_positions
+from ._geometry import boundary_edges, edge_keys, welded_faces, with_positions
 
 METHODS = ("laplacian", "taubin")
 WEIGHTS = ("uniform", "cotangent")
@@ -17,9 +17,9 @@ DEFAULT_LAMBDA = 0.5
 DEFAULT_MU = 1.0 / (0.1 - 1.0 / DEFAULT_LAMBDA)
 
 
-def _edges(faces: np.ndarray) -> np.ndarray:
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
-    return np.unique(np.sort(edges, axis=1), axis=0)
+def _edges(faces: np.ndarray, n: int) -> np.ndarray:
+    keys = np.unique(edge_keys(faces, n))
+    return np.stack([keys // n, keys % n], axis=1)
 
 
 def _cotangent_weights(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -45,13 +45,14 @@ class _Smoother:
         self.n = len(points)
         self.faces = faces
         self.weights = weights
-        edges = _edges(faces)
+        edges = _edges(faces, self.n)
         border = boundary_edges(faces)
         self.on_border = np.zeros(self.n, bool)
         self.on_border[border.ravel()] = True
         # Vertices on an open border average only their border neighbours (1-D smoothing of
         # the border curve, as in Taubin's paper): otherwise open borders shrink inward fast.
         self.uniform = self._matrix(edges, np.ones(len(edges)), border)
+        self._uniform_operator: sp.csr_matrix | None = None
         self.used = np.zeros(self.n, bool)
         self.used[faces.ravel()] = True
 
@@ -72,7 +73,9 @@ class _Smoother:
 
     def operator(self, points: np.ndarray) -> sp.csr_matrix:
         if self.weights == "uniform":
-            m = self.uniform
+            if self._uniform_operator is None:
+                self._uniform_operator = self._normalised(self.uniform)
+            return self._uniform_operator
         else:
             pairs, w = _cotangent_weights(points, self.faces)
             # Obtuse triangles give negative cotangents; clipping at 0 keeps each step a
@@ -87,9 +90,13 @@ class _Smoother:
             empty = np.asarray(m.sum(axis=1)).ravel() <= 0
             if empty.any():
                 m = (m + self.uniform.multiply(empty[:, None])).tocsr()
+        return self._normalised(m)
+
+    @staticmethod
+    def _normalised(m: sp.csr_matrix) -> sp.csr_matrix:
         sums = np.asarray(m.sum(axis=1)).ravel()
         inv = np.where(sums > 0, 1.0 / np.where(sums > 0, sums, 1.0), 0.0)
-        return sp.diags(inv) @ m
+        return (sp.diags(inv) @ m).tocsr()
 
     def step(self, points: np.ndarray, factor: float) -> np.ndarray:
         w = self.operator(points)
