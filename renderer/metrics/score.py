@@ -1,0 +1,231 @@
+"""Streaming, parallel scoring of distorted clips against one reference clip."""
+
+from __future__ import annotations
+
+import os
+import queue
+import sys
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import RendererError, UsageError
+from ..progress import Progress
+from ..video import VideoInfo, iter_frames, probe
+from ._blas import single_threaded_blas
+from .dct import dct_from_jnd, jnd
+from .msssim import min_size, msssim
+from .psnr import PSNR_CAP_DB, mse, psnr_from_mse
+
+METRICS = ("psnr", "msssim", "dct")
+CHANNELS = ("y", "rgb")
+_READ_AHEAD = 4  # decoded frames buffered per clip
+
+
+def _reader(path: Path, kind: str, info: VideoInfo, out: queue.Queue[Any],
+            stop: threading.Event) -> None:
+    """Decode ``path`` into ``out``; an exception or None marks the end."""
+    try:
+        for frame in iter_frames(path, kind, info=info):
+            while not stop.is_set():
+                try:
+                    out.put(frame, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if stop.is_set():
+                return
+        out.put(None)
+    except BaseException as exc:  # noqa: BLE001 - handed to the consumer thread
+        out.put(exc)
+
+
+def _lockstep(paths: Sequence[Path], infos: Sequence[VideoInfo], kind: str, n: int,
+              stop: threading.Event) -> Iterator[list[np.ndarray]]:
+    """Yield lists of the i-th frame of every clip, for i < n; each clip decoded once, all
+    in parallel (one ffmpeg process and one reader thread each)."""
+    queues: list[queue.Queue[Any]] = [queue.Queue(maxsize=_READ_AHEAD) for _ in paths]
+    threads = [threading.Thread(target=_reader, args=(p, kind, info, q, stop), daemon=True,
+                                name=f"decode {p}")
+               for p, info, q in zip(paths, infos, queues, strict=True)]
+    for t in threads:
+        t.start()
+    try:
+        for index in range(n):
+            frames = []
+            for path, q in zip(paths, queues, strict=True):
+                item = q.get()
+                if isinstance(item, BaseException):
+                    raise item
+                if item is None:
+                    raise RendererError(f"{path}: decoding stopped at frame {index} of {n} "
+                                        f"(truncated or corrupt file)")
+                frames.append(item)
+            yield frames
+    finally:
+        stop.set()
+        for q in queues:  # unblock readers waiting on a full queue
+            while True:
+                try:
+                    q.get_nowait()
+                except queue.Empty:
+                    break
+        for t in threads:
+            t.join(timeout=10)
+
+
+def _frame_scores(ref: np.ndarray, dists: list[np.ndarray], metrics: Sequence[str],
+                  channel: str) -> list[dict[str, float]]:
+    """All metrics of one frame index for every distorted clip; rgb = mean over channels."""
+    planes = [ref] if channel == "y" else [ref[..., c] for c in range(3)]
+    out: list[dict[str, float]] = [{} for _ in dists]
+    per_plane: list[list[dict[str, float]]] = [[] for _ in dists]
+    for c, rplane in enumerate(planes):
+        jnd_ref = jnd(rplane) if "dct" in metrics else None
+        for k, dist in enumerate(dists):
+            dplane = dist if channel == "y" else dist[..., c]
+            vals: dict[str, float] = {}
+            if "psnr" in metrics:
+                m = mse(rplane, dplane)
+                vals["mse"] = m
+                vals["psnr"] = psnr_from_mse(m)
+            if "msssim" in metrics:
+                vals["msssim"] = msssim(rplane, dplane)
+            if jnd_ref is not None:
+                vals["dct"] = dct_from_jnd(jnd_ref, jnd(dplane))
+            per_plane[k].append(vals)
+    for k in range(len(dists)):
+        for key in per_plane[k][0]:
+            out[k][key] = float(np.mean([v[key] for v in per_plane[k]]))
+    return out
+
+
+def _summary(values: list[float]) -> dict[str, Any]:
+    return {"mean": float(np.mean(values)), "min": float(np.min(values)),
+            "max": float(np.max(values)), "per_frame": [float(v) for v in values]}
+
+
+def _warn_stderr(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | str],
+                metrics: Sequence[str] = METRICS, channel: str = "y", truncate: bool = False,
+                progress: bool | None = None, workers: int | None = None,
+                warn: Callable[[str], None] | None = _warn_stderr) -> dict[str, Any]:
+    """Score each distorted clip against ``reference`` frame by frame.
+
+    Clips are video files or folders of ``frame_%05d.png``. All clips are decoded once, in
+    lock-step, by one ffmpeg process each; frame metrics run on a pool of ``workers`` threads
+    (default: all cores) while decoding goes on. Only a few frames per clip are in memory.
+
+    ``channel="y"``: luma (the stored Y plane of YUV clips, BT.601 luma of RGB clips);
+    ``"rgb"``: each metric is the mean of its values on R, G and B.
+
+    Returns ``{"reference", "channel", "metrics", "results": [{"distorted", "frames",
+    "metrics": {name: {"mean", "min", "max", "per_frame"}}}]}``; psnr also has
+    ``"psnr_of_mean_mse"`` and ``"capped_frames"`` (frames at the 100 dB cap).
+    Clips of different sizes, or (unless ``truncate``) of different lengths, are errors.
+    """
+    dist_list = [distorted] if isinstance(distorted, str | Path) else list(distorted)
+    if not dist_list:
+        raise UsageError("no distorted clip given")
+    metrics = tuple(dict.fromkeys(metrics))
+    bad = [m for m in metrics if m not in METRICS]
+    if bad or not metrics:
+        raise UsageError(f"unknown metric {', '.join(bad) or '(none)'}: choose from "
+                         f"{', '.join(METRICS)}")
+    if channel not in CHANNELS:
+        raise UsageError(f"unknown channel {channel!r}: choose y or rgb")
+    ref_path = Path(reference)
+    dist_paths = [Path(p) for p in dist_list]
+    ref_info = probe(ref_path, count_frames=True)
+    infos = [probe(p, count_frames=True) for p in dist_paths]
+    warnings: list[str] = []
+    for p, info in zip(dist_paths, infos, strict=True):
+        if (info.width, info.height) != (ref_info.width, ref_info.height):
+            raise RendererError(f"{p}: frame size {info.width}x{info.height} differs from the "
+                                f"reference {ref_path} ({ref_info.width}x{ref_info.height})")
+    assert ref_info.frames is not None
+    n = ref_info.frames
+    for p, info in zip(dist_paths, infos, strict=True):
+        assert info.frames is not None
+        if info.frames != ref_info.frames:
+            if not truncate:
+                raise RendererError(f"{p}: {info.frames} frames but the reference {ref_path} "
+                                    f"has {ref_info.frames} (--truncate scores the common "
+                                    f"prefix)")
+            n = min(n, info.frames)
+    if n == 0:
+        raise RendererError(f"{ref_path if ref_info.frames == 0 else dist_paths[0]}: "
+                            f"the video has no frames")
+    if truncate and any(info.frames != ref_info.frames for info in infos):
+        counts = ", ".join(f"{p}: {i.frames}" for p, i in zip(dist_paths, infos, strict=True))
+        warnings.append(f"frame counts differ ({ref_path}: {ref_info.frames}, {counts}); "
+                        f"scoring the first {n} frames")
+    if "msssim" in metrics and min(ref_info.width, ref_info.height) < min_size():
+        raise RendererError(f"{ref_path}: MS-SSIM (5 scales, 11x11 window) needs frames of at "
+                            f"least {min_size()}x{min_size()} px, got "
+                            f"{ref_info.width}x{ref_info.height}")
+    if "dct" in metrics and min(ref_info.width, ref_info.height) < 8:
+        raise RendererError(f"{ref_path}: Video-DCT needs frames of at least 8x8 px")
+    if warn is not None:
+        for w in warnings:
+            warn(w)
+
+    kind = "y" if channel == "y" else "rgb"
+    workers = max(1, workers or os.cpu_count() or 1)
+    per_frame: list[list[dict[str, float]]] = [[] for _ in dist_paths]
+    stop = threading.Event()
+    paths = [ref_path, *dist_paths]
+    label = "score-clips" if len(dist_paths) == 1 else f"score-clips ({len(dist_paths)} clips)"
+    with single_threaded_blas(), ThreadPoolExecutor(workers) as pool, \
+            Progress(n, label, enabled=progress) as bar:
+        pending: list[Future[list[dict[str, float]]]] = []
+
+        def collect(block: bool) -> None:
+            while pending and (block or pending[0].done()):
+                for k, vals in enumerate(pending.pop(0).result()):
+                    per_frame[k].append(vals)
+                bar.update()
+
+        try:
+            for frames in _lockstep(paths, [ref_info, *infos], kind, n, stop):
+                pending.append(pool.submit(_frame_scores, frames[0], frames[1:], metrics,
+                                           channel))
+                collect(block=False)
+                # Bounded work in flight keeps memory flat whatever the clip length.
+                while len(pending) >= 2 * workers:
+                    collect_one = pending.pop(0).result()
+                    for k, vals in enumerate(collect_one):
+                        per_frame[k].append(vals)
+                    bar.update()
+            collect(block=True)
+        except BaseException:
+            stop.set()
+            for f in pending:
+                f.cancel()
+            raise
+
+    results = []
+    for path, frames in zip(dist_paths, per_frame, strict=True):
+        scores: dict[str, Any] = {}
+        if "psnr" in metrics:
+            values = [f["psnr"] for f in frames]
+            scores["psnr"] = _summary(values)
+            scores["psnr"]["psnr_of_mean_mse"] = psnr_from_mse(
+                float(np.mean([f["mse"] for f in frames])))
+            scores["psnr"]["capped_frames"] = sum(1 for v in values if v >= PSNR_CAP_DB)
+        for name in ("msssim", "dct"):
+            if name in metrics:
+                scores[name] = _summary([f[name] for f in frames])
+        results.append({"distorted": str(path), "frames": len(frames), "metrics": scores})
+    out: dict[str, Any] = {"reference": str(ref_path), "channel": channel,
+                           "metrics": list(metrics), "results": results}
+    if warnings:
+        out["warnings"] = warnings
+    return out

@@ -1,0 +1,456 @@
+"""The one module that runs ffmpeg: clip encoding (ClipWriter) and streaming decoding.
+
+ffmpeg is imageio-ffmpeg's bundled binary, so no system install is needed.
+
+Encoding (``ClipWriter``): the caller's frames go through a bounded queue to a background
+thread that feeds ffmpeg's stdin, so rendering and encoding overlap and memory stays flat.
+Codecs:
+
+* ``h264``: libx264, yuv420p, limited range, BT.709 matrix. The RGB -> YUV conversion is done
+  explicitly with the BT.709 matrix and the stream is tagged BT.709 (matrix, primaries,
+  transfer), so players and our own RGB decoding invert it with the same matrix. BT.709 is the
+  HD standard; untagged/BT.601 is the common mismatch that shifts colours.
+* ``h264-lossless``: libx264rgb, ``-crf 0``, rgb24: RGB bit-exact, no chroma subsampling.
+* ``ffv1``: FFV1 level 3 in Matroska, bgr0: RGB bit-exact.
+* ``png``: a folder of ``frame_00000.png``, ``frame_00001.png``...
+
+Decoding (``probe``, ``iter_frames``): one ffmpeg process per clip writes raw frames to a pipe.
+``kind="y"`` yields luma. For YUV clips it is the Y plane exactly as stored: ffmpeg decodes to
+the stream's own pixel format and we slice the Y plane from the raw buffer. Asking ffmpeg for
+``-pix_fmt gray`` would not do: it expands limited range (16-235) to full range (verified on
+ffmpeg 9: only 0.3 % of samples survive unchanged). For RGB clips (libx264rgb, FFV1 RGB, PNG)
+luma is ``0.299 R + 0.587 G + 0.114 B`` (BT.601 weights, as in ITU-R BT.601 and MSU VQMT's
+"Y" for RGB input), as float32 without rounding.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import queue
+import re
+import subprocess
+import tempfile
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import RendererError
+
+CODECS = ("h264", "h264-lossless", "ffv1", "png")
+
+# BT.601 luma weights (ITU-R BT.601-7, section 2.5.1) for clips stored as RGB.
+BT601_WEIGHTS = (0.299, 0.587, 0.114)
+
+PNG_PATTERN = "frame_%05d.png"
+_PNG_RE = re.compile(r"^frame_(\d{5,})\.png$")
+
+# Planar/semi-planar 8-bit formats whose first W*H bytes are the Y plane, with the size of
+# one whole frame as a function of (w, h).
+_YUV8_FRAME_BYTES: dict[str, Any] = {
+    "yuv420p": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
+    "yuvj420p": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
+    "nv12": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
+    "nv21": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
+    "yuv422p": lambda w, h: w * h + 2 * ((w + 1) // 2) * h,
+    "yuvj422p": lambda w, h: w * h + 2 * ((w + 1) // 2) * h,
+    "yuv440p": lambda w, h: w * h + 2 * w * ((h + 1) // 2),
+    "yuvj440p": lambda w, h: w * h + 2 * w * ((h + 1) // 2),
+    "yuv444p": lambda w, h: 3 * w * h,
+    "yuvj444p": lambda w, h: 3 * w * h,
+    "yuv411p": lambda w, h: w * h + 2 * ((w + 3) // 4) * h,
+    "yuv410p": lambda w, h: w * h + 2 * ((w + 3) // 4) * ((h + 3) // 4),
+    "gray": lambda w, h: w * h,
+}
+# Formats that store R, G, B (any order or packing); decoded to rgb24 losslessly.
+_RGB_FMTS = {"rgb24", "bgr24", "rgba", "bgra", "argb", "abgr", "rgb0", "bgr0", "0rgb", "0bgr",
+             "gbrp", "gbrap", "pal8", "rgb48be", "rgb48le", "rgba64be", "rgba64le", "gbrp16le",
+             "gbrp10le", "gbrp12le", "ya8", "monob", "monow"}
+
+_PIPE_BYTES = 1 << 20
+
+
+def ffmpeg_exe() -> str:
+    try:
+        import imageio_ffmpeg
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception as exc:  # noqa: BLE001 - any failure means "no usable ffmpeg"
+        raise RendererError(f"imageio-ffmpeg: cannot find the ffmpeg binary ({exc})") from None
+
+
+def clip_suffix(codec: str) -> str:
+    """File suffix for a clip in ``codec``; "" for png (a folder of numbered frames)."""
+    _check_codec(codec)
+    return {"h264": ".mp4", "h264-lossless": ".mp4", "ffv1": ".mkv", "png": ""}[codec]
+
+
+def _check_codec(codec: str) -> None:
+    if codec not in CODECS:
+        raise RendererError(f"unknown codec {codec!r} (choose from {', '.join(CODECS)})")
+
+
+def _rate(fps: float) -> str:
+    frac = Fraction(fps).limit_denominator(1001000)
+    return f"{frac.numerator}/{frac.denominator}"
+
+
+def _last_line(f: IO[bytes]) -> str:
+    f.seek(0)
+    lines = [ln.strip() for ln in f.read().decode("utf-8", "replace").splitlines()]
+    lines = [ln for ln in lines if ln]
+    return lines[-1] if lines else "no message"
+
+
+def _widen_pipe(fd: int) -> None:
+    # Bigger pipes mean fewer context switches per 1080p frame (6 MB); harmless if refused.
+    with contextlib.suppress(OSError, AttributeError):
+        fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), _PIPE_BYTES)
+
+
+class ClipWriter:
+    """Encode (H, W, 3) uint8 RGB frames (row 0 = top) to ``path``, atomically.
+
+    ``write`` copies the frame (the caller may reuse its buffer) and blocks while
+    ``queue_frames`` frames are waiting. Without an exception, leaving the ``with`` block
+    flushes, waits for ffmpeg, checks its exit status and renames the temporary output to
+    ``path``; with one (KeyboardInterrupt included) ffmpeg is killed and nothing is left at
+    ``path``. Failures are RendererError naming ``path`` and ffmpeg's last stderr line.
+    """
+
+    def __init__(self, path: Path, width: int, height: int, fps: float, codec: str = "h264",
+                 crf: int = 18, preset: str = "medium", queue_frames: int = 8) -> None:
+        _check_codec(codec)
+        self.path = Path(path)
+        self.width, self.height = int(width), int(height)
+        self.fps = float(fps)
+        self.codec = codec
+        self.crf, self.preset = int(crf), str(preset)
+        self.frames_written = 0
+        if self.width <= 0 or self.height <= 0:
+            raise RendererError(f"{self.path}: invalid frame size {width}x{height}")
+        if codec == "h264" and (self.width % 2 or self.height % 2):
+            raise RendererError(f"{self.path}: width and height must be even for h264 (yuv420p),"
+                                f" got {self.width}x{self.height}")
+        if not self.fps > 0:
+            raise RendererError(f"{self.path}: fps must be positive, got {fps}")
+        if codec in ("h264", "h264-lossless") and not 0 <= self.crf <= 51:
+            raise RendererError(f"{self.path}: crf must be in 0..51, got {crf}")
+        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max(1, queue_frames))
+        self._error: BaseException | None = None
+        self._stack = contextlib.ExitStack()
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._thread: threading.Thread | None = None
+        self._stderr: IO[bytes] | None = None
+
+    def _command(self, target: Path) -> list[str]:
+        cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y",
+               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{self.width}x{self.height}",
+               "-r", _rate(self.fps), "-i", "pipe:0", "-an"]
+        if self.codec == "h264":
+            cmd += ["-vf", "scale=out_color_matrix=bt709:out_range=tv,format=yuv420p",
+                    "-c:v", "libx264", "-preset", self.preset, "-crf", str(self.crf),
+                    "-pix_fmt", "yuv420p", "-colorspace", "bt709", "-color_primaries", "bt709",
+                    "-color_trc", "bt709", "-color_range", "tv", str(target)]
+        elif self.codec == "h264-lossless":
+            cmd += ["-c:v", "libx264rgb", "-preset", self.preset, "-crf", "0",
+                    "-pix_fmt", "rgb24", str(target)]
+        elif self.codec == "ffv1":
+            cmd += ["-c:v", "ffv1", "-level", "3", "-slicecrc", "1", "-pix_fmt", "bgr0",
+                    str(target)]
+        else:
+            cmd += ["-c:v", "png", "-pix_fmt", "rgb24", "-f", "image2", "-start_number", "0",
+                    str(target / PNG_PATTERN)]
+        return cmd
+
+    def __enter__(self) -> ClipWriter:
+        try:
+            target = self._stack.enter_context(atomic_path(self.path,
+                                                           is_dir=self.codec == "png"))
+            self._stderr = self._stack.enter_context(tempfile.TemporaryFile())
+            try:
+                self._proc = subprocess.Popen(self._command(target), stdin=subprocess.PIPE,
+                                              stdout=subprocess.DEVNULL, stderr=self._stderr)
+            except OSError as exc:
+                raise RendererError(f"{self.path}: cannot start ffmpeg ({exc})") from None
+            assert self._proc.stdin is not None
+            _widen_pipe(self._proc.stdin.fileno())
+            self._thread = threading.Thread(target=self._feed, name=f"ClipWriter {self.path}",
+                                            daemon=True)
+            self._thread.start()
+        except BaseException:
+            self._abort()
+            self._stack.__exit__(*_exc_info())
+            raise
+        return self
+
+    def _feed(self) -> None:
+        assert self._proc is not None and self._proc.stdin is not None
+        stdin = self._proc.stdin
+        while True:
+            frame = self._queue.get()
+            if frame is None:
+                break
+            if self._error is not None:
+                continue  # keep draining so a blocked write() in the caller returns
+            try:
+                stdin.write(frame.data)
+            except BaseException as exc:  # noqa: BLE001 - surfaced in the caller's thread
+                self._error = exc
+        try:
+            stdin.close()
+        except BaseException as exc:  # noqa: BLE001
+            if self._error is None:
+                self._error = exc
+
+    def _failure(self, what: str = "ffmpeg failed") -> RendererError:
+        assert self._stderr is not None
+        return RendererError(f"{self.path}: {what} ({_last_line(self._stderr)})")
+
+    def write(self, frame: np.ndarray) -> None:
+        """Queue one (H, W, 3) uint8 RGB frame, row 0 at the top."""
+        if self._proc is None:
+            raise RendererError(f"{self.path}: ClipWriter.write() outside its 'with' block")
+        frame = np.asarray(frame)
+        if frame.shape != (self.height, self.width, 3) or frame.dtype != np.uint8:
+            raise RendererError(f"{self.path}: frame must be ({self.height}, {self.width}, 3)"
+                                f" uint8, got {frame.shape} {frame.dtype}")
+        if self._error is not None or self._proc.poll() is not None:
+            raise self._failure()
+        self._queue.put(np.array(frame, order="C", copy=True))
+        self.frames_written += 1
+
+    def _abort(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+        if self._thread is not None and self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        if self._proc is not None:
+            self._proc.wait()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is not None:
+            self._abort()
+            self._stack.__exit__(exc_type, exc, tb)
+            return
+        try:
+            assert self._proc is not None and self._thread is not None
+            self._queue.put(None)
+            self._thread.join()
+            code = self._proc.wait()
+            if code != 0 or self._error is not None:
+                raise self._failure()
+            if self.frames_written == 0:
+                raise RendererError(f"{self.path}: no frames were written")
+        except BaseException:
+            self._abort()
+            self._stack.__exit__(*_exc_info())
+            raise
+        self._stack.__exit__(None, None, None)
+
+
+def _exc_info() -> tuple[Any, Any, Any]:
+    import sys
+    return sys.exc_info()
+
+
+# --------------------------------------------------------------------------- decoding
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    path: Path
+    width: int
+    height: int
+    frames: int | None  # None unless counted (probe(..., count_frames=True))
+    fps: float | None
+    pix_fmt: str
+    codec: str
+
+    @property
+    def is_rgb(self) -> bool:
+        return self.pix_fmt in _RGB_FMTS or self.pix_fmt.startswith(("gbr", "rgb", "bgr"))
+
+
+def _png_frames(folder: Path) -> int:
+    numbers = sorted(int(m.group(1)) for name in os.listdir(folder)
+                     if (m := _PNG_RE.match(name)))
+    if not numbers:
+        raise RendererError(f"{folder}: no frame_00000.png... frames in this folder")
+    for expected, got in enumerate(numbers):
+        if got != expected:
+            raise RendererError(f"{folder}: frame {PNG_PATTERN % expected} is missing")
+    return len(numbers)
+
+
+def _input_args(path: Path) -> list[str]:
+    if path.is_dir():
+        return ["-f", "image2", "-framerate", "30", "-start_number", "0",
+                "-i", str(path / PNG_PATTERN)]
+    return ["-i", str(path)]
+
+
+def _split_top(text: str) -> list[str]:
+    """Split ffmpeg's stream description on commas outside parentheses."""
+    parts, depth, cur = [], 0, []
+    for ch in text:
+        if ch == "(":
+            depth += 1
+        elif ch == ")":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append("".join(cur).strip())
+            cur = []
+        else:
+            cur.append(ch)
+    parts.append("".join(cur).strip())
+    return parts
+
+
+def _check_input(path: Path) -> None:
+    if not path.exists():
+        raise RendererError(f"{path}: no such file or folder")
+    if path.is_file() and not os.access(path, os.R_OK):
+        raise RendererError(f"{path}: file is not readable")
+    if path.is_file() and path.stat().st_size == 0:
+        raise RendererError(f"{path}: empty file")
+
+
+def probe(path: Path | str, *, count_frames: bool = False) -> VideoInfo:
+    """Size, pixel format, rate and optionally frame count of the first video stream.
+
+    ``path`` is a video file or a folder of ``frame_%05d.png``. Counting remuxes the stream to
+    nowhere (``-c copy -f null``), which reads the file but decodes nothing.
+    """
+    path = Path(path)
+    _check_input(path)
+    png_count = _png_frames(path) if path.is_dir() else None
+    res = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin", *_input_args(path)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    text = res.stderr.decode("utf-8", "replace")
+    stream = next((ln for ln in text.splitlines() if "Stream #" in ln and "Video:" in ln), None)
+    if stream is None:
+        lines = [ln.strip() for ln in text.splitlines()
+                 if ln.strip() and "At least one output" not in ln]
+        why = lines[-1] if lines else "no video stream"
+        raise RendererError(f"{path}: not a readable video ({why})")
+    parts = _split_top(stream.split("Video:", 1)[1])
+    codec = parts[0].split()[0]
+    pix_fmt = parts[1].split("(")[0].strip() if len(parts) > 1 else ""
+    width = height = 0
+    fps = None
+    for part in parts[1:]:
+        if m := re.match(r"^(\d+)x(\d+)", part):
+            width, height = int(m.group(1)), int(m.group(2))
+        if m := re.match(r"^([\d.]+)(k?) (fps|tbr)", part):
+            if fps is None:
+                fps = float(m.group(1)) * (1000 if m.group(2) else 1)
+    if width <= 0 or height <= 0 or not pix_fmt:
+        raise RendererError(f"{path}: cannot read the video size or pixel format")
+    frames = png_count
+    if count_frames and frames is None:
+        frames = _count_packets(path)
+    return VideoInfo(path, width, height, frames, fps, pix_fmt, codec)
+
+
+def _count_packets(path: Path) -> int:
+    res = subprocess.run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-v", "error",
+                          *_input_args(path), "-map", "0:v:0", "-c", "copy", "-f", "null",
+                          "-progress", "pipe:1", "-nostats", "-"],
+                         capture_output=True)
+    counts = re.findall(rb"^frame=\s*(\d+)", res.stdout, re.MULTILINE)
+    if res.returncode != 0 or not counts:
+        why = res.stderr.decode("utf-8", "replace").strip().splitlines()
+        raise RendererError(f"{path}: cannot read the video stream ({why[-1] if why else '?'})")
+    return int(counts[-1])
+
+
+def _read_exact(stream: IO[bytes], buf: memoryview) -> int:
+    got = 0
+    while got < len(buf):
+        n = stream.readinto(buf[got:])  # type: ignore[attr-defined]
+        if not n:
+            break
+        got += n
+    return got
+
+
+def iter_frames(path: Path | str, kind: str = "y", *,
+                info: VideoInfo | None = None) -> Iterator[np.ndarray]:
+    """Yield the frames of a clip one at a time, each a fresh array.
+
+    ``kind="y"``: (H, W) luma — uint8 Y plane as stored for YUV clips, float32 BT.601 luma
+    for RGB clips. ``kind="rgb"``: (H, W, 3) uint8 (YUV clips are converted by ffmpeg using
+    the matrix they are tagged with). Decoding errors, including truncation, raise
+    RendererError naming the file and the frame where decoding broke.
+    """
+    if kind not in ("y", "rgb"):
+        raise ValueError(f"kind must be 'y' or 'rgb', got {kind!r}")
+    path = Path(path)
+    info = info or probe(path)
+    w, h = info.width, info.height
+    slice_y = kind == "y" and not info.is_rgb
+    if slice_y:
+        if info.pix_fmt not in _YUV8_FRAME_BYTES:
+            raise RendererError(f"{path}: pixel format {info.pix_fmt} is not supported for "
+                                f"luma scoring (8-bit YUV or RGB only)")
+        out_fmt, frame_bytes = info.pix_fmt, _YUV8_FRAME_BYTES[info.pix_fmt](w, h)
+    else:
+        out_fmt, frame_bytes = "rgb24", 3 * w * h
+    cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-xerror",
+           *_input_args(path), "-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", out_fmt, "pipe:1"]
+    with tempfile.TemporaryFile() as err:
+        try:
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, bufsize=0)
+        except OSError as exc:
+            raise RendererError(f"{path}: cannot start ffmpeg ({exc})") from None
+        assert proc.stdout is not None
+        _widen_pipe(proc.stdout.fileno())
+        index = 0
+        try:
+            while True:
+                raw = np.empty(frame_bytes, np.uint8)
+                got = _read_exact(proc.stdout, memoryview(raw))
+                if got == 0:
+                    break
+                if got < frame_bytes:
+                    proc.wait()
+                    raise RendererError(f"{path}: decoding broke at frame {index} "
+                                        f"(truncated frame: {_last_line(err)})")
+                if slice_y:
+                    yield raw[: w * h].reshape(h, w)
+                elif kind == "y":
+                    yield rgb_to_luma(raw.reshape(h, w, 3))
+                else:
+                    yield raw.reshape(h, w, 3)
+                index += 1
+            code = proc.wait()
+            if code != 0:
+                raise RendererError(f"{path}: decoding broke at frame {index} "
+                                    f"({_last_line(err)})")
+            if index == 0:
+                raise RendererError(f"{path}: the video has no frames")
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.stdout.close()
+            proc.wait()
+
+
+def rgb_to_luma(rgb: np.ndarray) -> np.ndarray:
+    """BT.601 luma ``0.299 R + 0.587 G + 0.114 B`` of an (H, W, 3) array, as float32."""
+    r, g, b = (rgb[..., i].astype(np.float32) for i in range(3))
+    wr, wg, wb = (np.float32(v) for v in BT601_WEIGHTS)
+    out = r * wr
+    out += g * wg
+    out += b * wb
+    return out
