@@ -126,9 +126,83 @@ def _format_inspect(report: dict) -> str:
 
 
 def main_score(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="score-clips")
+    parser = argparse.ArgumentParser(
+        prog="score-clips",
+        description="Score distorted clips against a reference clip with Video-PSNR, "
+                    "Video-MS-SSIM and Video-DCT (frame by frame, then averaged). Clips are "
+                    "video files or folders of frame_00000.png...")
+    parser.add_argument("reference", help="reference clip")
+    parser.add_argument("distorted", nargs="+", help="distorted clip(s)")
+    parser.add_argument("--metrics", default="psnr,msssim,dct",
+                        help="comma-separated subset of psnr,msssim,dct (default: all)")
+    parser.add_argument("--channel", choices=("y", "rgb"), default="y",
+                        help="y: luma (stored Y plane, or BT.601 luma of RGB clips); rgb: "
+                             "mean of the per-channel values (default: y)")
+    parser.add_argument("--json", metavar="FILE|-", help="write all results as JSON ('-': "
+                                                         "stdout, replacing the table)")
+    parser.add_argument("--csv", metavar="FILE", help="write one row per frame per clip")
+    parser.add_argument("--truncate", action="store_true",
+                        help="score the common prefix of clips of different lengths")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bar, warnings or table")
     args = parser.parse_args(argv)
-    raise SystemExit(_run(parser.prog, lambda: 0))
+
+    def body() -> int:
+        import csv
+        import io
+        import json
+
+        from renderer.atomic import write_text_atomic
+        from renderer.metrics import score_clips
+
+        metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
+        result = score_clips(args.reference, args.distorted, metrics=metrics,
+                             channel=args.channel, truncate=args.truncate,
+                             progress=False if args.quiet else None,
+                             warn=None if args.quiet else
+                             (lambda msg: print(f"{parser.prog}: warning: {msg}",
+                                                file=sys.stderr)))
+        names = result["metrics"]
+        if args.json == "-":
+            json.dump(result, sys.stdout, indent=1)
+            sys.stdout.write("\n")
+        elif args.json:
+            write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
+        if args.csv:
+            buf = io.StringIO()
+            writer = csv.writer(buf, lineterminator="\n")
+            writer.writerow(["distorted", "frame", *names])
+            for res in result["results"]:
+                columns = [res["metrics"][m]["per_frame"] for m in names]
+                for i, row in enumerate(zip(*columns, strict=True)):
+                    writer.writerow([res["distorted"], i, *(f"{v:.6f}" for v in row)])
+            write_text_atomic(args.csv, buf.getvalue())
+        if not args.quiet and args.json != "-":
+            print(_score_table(result))
+        return 0
+
+    raise SystemExit(_run(parser.prog, body))
+
+
+def _score_table(result: dict) -> str:
+    heads = {"psnr": "PSNR dB mean (min..max)", "msssim": "MS-SSIM mean (min..max)",
+             "dct": "Video-DCT mean (min..max)"}
+    fmt = {"psnr": "{:.3f}", "msssim": "{:.5f}", "dct": "{:.4f}"}
+    names = result["metrics"]
+    rows = [["distorted", "frames", *(heads[m] for m in names)]]
+    for res in result["results"]:
+        cells = [res["distorted"], str(res["frames"])]
+        for m in names:
+            s = res["metrics"][m]
+            f = fmt[m]
+            cells.append(f"{f.format(s['mean'])} ({f.format(s['min'])}..{f.format(s['max'])})")
+        rows.append(cells)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = [f"reference: {result['reference']} (channel {result['channel']})"]
+    for r in rows:
+        lines.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                               for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+    return "\n".join(lines)
 
 
 def main_distort(argv: Sequence[str] | None = None) -> int:

@@ -102,11 +102,19 @@ def _rate(fps: float) -> str:
     return f"{frac.numerator}/{frac.denominator}"
 
 
-def _last_line(f: IO[bytes]) -> str:
+_LOG_PREFIX = re.compile(r"\[[^\]]*@ 0x[0-9a-f]+\]\s*")
+
+
+def _ffmpeg_reason(f: IO[bytes]) -> str:
+    """The cause of an ffmpeg failure: its first stderr line, without "[... @ 0x...]"
+    prefixes. ffmpeg logs a cascade (e.g. "invalid preset", then "Error while opening
+    encoder", ..., "Nothing was written into output file"); the first line is the cause,
+    the last one only a consequence."""
     f.seek(0)
-    lines = [ln.strip() for ln in f.read().decode("utf-8", "replace").splitlines()]
+    lines = [_LOG_PREFIX.sub("", ln).strip()
+             for ln in f.read().decode("utf-8", "replace").splitlines()]
     lines = [ln for ln in lines if ln]
-    return lines[-1] if lines else "no message"
+    return lines[0] if lines else "no message"
 
 
 def _widen_pipe(fd: int) -> None:
@@ -212,7 +220,7 @@ class ClipWriter:
 
     def _failure(self, what: str = "ffmpeg failed") -> RendererError:
         assert self._stderr is not None
-        return RendererError(f"{self.path}: {what} ({_last_line(self._stderr)})")
+        return RendererError(f"{self.path}: {what} ({_ffmpeg_reason(self._stderr)})")
 
     def write(self, frame: np.ndarray) -> None:
         """Queue one (H, W, 3) uint8 RGB frame, row 0 at the top."""
@@ -275,6 +283,14 @@ class VideoInfo:
     fps: float | None
     pix_fmt: str
     codec: str
+    duration: float | None = None  # seconds, as the container header says
+
+    @property
+    def header_frames(self) -> int | None:
+        """Frame count implied by the header's duration and rate, if both are known."""
+        if self.duration is None or not self.fps:
+            return None
+        return round(self.duration * self.fps)
 
     @property
     def is_rgb(self) -> bool:
@@ -359,7 +375,10 @@ def probe(path: Path | str, *, count_frames: bool = False) -> VideoInfo:
     frames = png_count
     if count_frames and frames is None:
         frames = _count_packets(path)
-    return VideoInfo(path, width, height, frames, fps, pix_fmt, codec)
+    duration = None
+    if png_count is None and (m := re.search(r"Duration: (\d+):(\d\d):(\d\d(?:\.\d+)?)", text)):
+        duration = int(m.group(1)) * 3600 + int(m.group(2)) * 60 + float(m.group(3))
+    return VideoInfo(path, width, height, frames, fps, pix_fmt, codec, duration)
 
 
 def _count_packets(path: Path) -> int:
@@ -425,7 +444,7 @@ def iter_frames(path: Path | str, kind: str = "y", *,
                 if got < frame_bytes:
                     proc.wait()
                     raise RendererError(f"{path}: decoding broke at frame {index} "
-                                        f"(truncated frame: {_last_line(err)})")
+                                        f"(truncated frame: {_ffmpeg_reason(err)})")
                 if slice_y:
                     yield raw[: w * h].reshape(h, w)
                 elif kind == "y":
@@ -436,7 +455,7 @@ def iter_frames(path: Path | str, kind: str = "y", *,
             code = proc.wait()
             if code != 0:
                 raise RendererError(f"{path}: decoding broke at frame {index} "
-                                    f"({_last_line(err)})")
+                                    f"({_ffmpeg_reason(err)})")
             if index == 0:
                 raise RendererError(f"{path}: the video has no frames")
         finally:

@@ -151,9 +151,19 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
             raise RendererError(f"{p}: frame size {info.width}x{info.height} differs from the "
                                 f"reference {ref_path} ({ref_info.width}x{ref_info.height})")
     assert ref_info.frames is not None
+    expected = ref_info.header_frames
+    if expected is not None and ref_info.frames < expected - 1:
+        raise RendererError(f"{ref_path}: only {ref_info.frames} frames readable but its header "
+                            f"says {ref_info.duration:.2f} s ({expected} frames): truncated or "
+                            f"corrupt file")
     n = ref_info.frames
     for p, info in zip(dist_paths, infos, strict=True):
         assert info.frames is not None
+        expected = info.header_frames
+        if expected is not None and info.frames < expected - 1:
+            raise RendererError(f"{p}: only {info.frames} frames readable but its header says "
+                                f"{info.duration:.2f} s ({expected} frames): truncated or "
+                                f"corrupt file")
         if info.frames != ref_info.frames:
             if not truncate:
                 raise RendererError(f"{p}: {info.frames} frames but the reference {ref_path} "
