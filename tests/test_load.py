@@ -145,7 +145,8 @@ def test_obj_many_mtl_features(tmp_path: Path) -> None:
         "f 1/1 2/2 3/3 4/4\n"  # quad -> 2 triangles
         "usemtl kd_only\n"
         "f 1 2 3 5 6\n"  # pentagon -> 3 triangles
-        "usemtl plain\n"
+        "# usemtl with_a   (a comment that trimesh alone would take for a material switch)\n"
+        "usemtl\tplain\n"
         "f 1 2 3\n"
         "usemtl with_a\n"
         "f 1/1 2/2 3/3\n"
@@ -701,3 +702,51 @@ def test_shared_truck_wheels_instanced() -> None:
     assert info["notes"] == [], info["notes"]
     tex = {m["name"]: m["texture"] for m in info["materials"]}
     assert re.search(r"#image0$", tex["truck"]["file"]) and tex["glass"] is None
+
+
+def test_gltf_data_uri_image_sparse_mirror_and_override(tmp_path: Path) -> None:
+    doc = quad_gltf(texture_uri=_data_uri(png_bytes(QUAD_IMAGE), "image/png"))
+    # Sparse accessor: POSITION 2 replaced by (2, 3, 0) through a sparse substitution.
+    data = base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
+    extra = np.array([2], np.uint32).tobytes() + np.array([2, 3, 0], np.float32).tobytes()
+    doc["bufferViews"] += [
+        {"buffer": 0, "byteOffset": len(data), "byteLength": 4},
+        {"buffer": 0, "byteOffset": len(data) + 4, "byteLength": 12},
+    ]
+    data += extra
+    doc["buffers"][0] = {"byteLength": len(data), "uri": _data_uri(data)}
+    doc["accessors"][0]["sparse"] = {
+        "count": 1,
+        "indices": {"bufferView": len(doc["bufferViews"]) - 2, "componentType": 5125},
+        "values": {"bufferView": len(doc["bufferViews"]) - 1},
+    }
+    # A mirroring node (scale x -1) and a points primitive that must be skipped.
+    doc["nodes"] = [{"mesh": 0, "scale": [-1, 1, 1]}]
+    doc["meshes"][0]["primitives"].append({"attributes": {"POSITION": 0}, "mode": 0})
+    (tmp_path / "q.gltf").write_text(json.dumps(doc))
+    model = load_model(tmp_path / "q.gltf")
+    (mesh,) = model.meshes
+    np.testing.assert_allclose(mesh.positions[2], [-2, 3, 0])
+    assert any("mode 0" in w for w in model.warnings)
+    p = mesh.positions[mesh.faces].astype(np.float64)
+    normal_z = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2]
+    assert np.all(normal_z > 0)  # the +z-facing quad still faces +z after the mirror
+    mat = model.materials[mesh.material]
+    np.testing.assert_array_equal(mat.texture.image, QUAD_IMAGE)
+    assert mat.texture.source.endswith("q.gltf#image0")
+    other = np.zeros((3, 3, 4), np.uint8)
+    write_png(tmp_path / "other.png", other)
+    forced = load_model(tmp_path / "q.gltf", texture=tmp_path / "other.png")
+    assert forced.materials[0].texture.size == (3, 3)
+
+
+def test_obj_normals_from_file(tmp_path: Path) -> None:
+    (tmp_path / "n.obj").write_text(
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nvn 0 0 -1\n"
+        "f 1//1 2//1 3//1\nf 1//2 3//2 2//2\n"
+    )
+    (mesh,) = load_model(tmp_path / "n.obj").meshes
+    assert mesh.uvs is None and len(mesh.positions) == 6  # split by normal index
+    np.testing.assert_allclose(np.abs(mesh.normals[:, 2]), 1.0)
+    (tmp_path / "p.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert load_model(tmp_path / "p.obj").meshes[0].normals is None

@@ -29,15 +29,13 @@ from ..model import Material, Mesh, Model
 from .images import TextureCache, TextureError, image_size
 from .mtl import MtlMaterial, parse_mtl, resolve_texture_path
 
-# MTL leaves Kd's default unstated; 0.8 is what Blender and most DCC tools give an
-# unassigned diffuse colour, and reads as "neutral light grey" rather than trimesh's 0.4.
+# Wavefront's MTL description states no defaults. The widely copied summary of the format
+# (J. Burkardt, people.sc.fsu.edu/~jburkardt/data/mtl/mtl.html) gives Kd 0.8, which is also
+# Blender's default diffuse; trimesh's 0.4 is its own choice. Kd 0.8 is used when a material
+# has neither Kd nor map_Kd. The same summary gives Ks 1.0, but we default Ks to 0: a
+# material that never mentions a highlight gets none (Blinn-Phong is drawn only where Ks > 0).
 DEFAULT_KD = 0.8
 
-_DIRECTIVE = re.compile(
-    r"^[ \t]*(?:(usemtl)[ \t]+([^\r\n]*?)|mtllib[^\r\n]*|#[^\r\n]*)[ \t\r]*$", re.M
-)
-_MTLLIB = re.compile(r"^[ \t]*mtllib[ \t]+([^\r\n]*?)[ \t\r]*$", re.M)
-_USEMTL = re.compile(r"^[ \t]*usemtl[ \t]+([^\r\n]*?)[ \t\r]*$", re.M)
 _SYNTH = re.compile(r"^m(\d+)$")
 
 
@@ -52,6 +50,28 @@ class ObjMaterialInfo:
     defined: bool = True
 
 
+def _directives(text: str) -> list[tuple[int, int, str, str]]:
+    """(line start, line end, kind, argument) of every mtllib, usemtl and comment line.
+
+    Found with str.find, which scans at memchr speed: a line-anchored regex over a 50 MB
+    file costs more than the rest of the loader's own work.
+    """
+    out: list[tuple[int, int, str, str]] = []
+    for word in ("mtllib", "usemtl", "#"):
+        i = text.find(word)
+        while i >= 0:
+            start = text.rfind("\n", 0, i) + 1
+            end = text.find("\n", i)
+            end = len(text) if end < 0 else end
+            after = text[i + len(word) : i + len(word) + 1]
+            if not text[start:i].strip(" \t") and (word == "#" or after in (" ", "\t")):
+                arg = "" if word == "#" else text[i + len(word) : end].strip(" \t\r")
+                out.append((start, end, word, arg))
+            i = text.find(word, end)
+    out.sort()
+    return out
+
+
 def _decode(raw: bytes, path: Path) -> str:
     if b"\x00" in raw[:65536]:
         raise RendererError(f"{path}: not a text OBJ file (binary data)")
@@ -62,12 +82,11 @@ def _decode(raw: bytes, path: Path) -> str:
         return raw.decode("latin-1")
 
 
-def _mtl_files(text: str, obj: Path) -> list[tuple[str, Path]]:
+def _mtl_files(mtllibs: list[str], obj: Path) -> list[tuple[str, Path]]:
     """Every file the mtllib lines name, in order, deduplicated."""
     out: list[tuple[str, Path]] = []
     seen: set[Path] = set()
-    for rest in _MTLLIB.findall(text):
-        rest = rest.strip()
+    for rest in mtllibs:
         if not rest:
             continue
         # The spec allows several names per line, but exporters also write single names
@@ -136,7 +155,9 @@ def load_obj(
 
     # --- materials, from our own MTL reading -------------------------------------------
     defined: dict[str, MtlMaterial] = {}
-    for name, mtl_path in _mtl_files(text, path):
+    directives = _directives(text)
+    mtllibs = [d[3] for d in directives if d[2] == "mtllib"]
+    for name, mtl_path in _mtl_files(mtllibs, path):
         if not mtl_path.is_file():
             msg = f"{path}: material library {name!r} not found ({mtl_path})"
             if not allow_missing_textures:
@@ -156,7 +177,7 @@ def load_obj(
                 defined[m.name] = m
         notes += _check_with_trimesh(mtl_text, mtl_path, mats)
 
-    used_names = list(dict.fromkeys(_USEMTL.findall(text)))
+    used_names = list(dict.fromkeys(d[3] for d in directives if d[2] == "usemtl"))
     names = list(defined) + [n for n in used_names if n not in defined]
     index = {n: i for i, n in enumerate(names)}
     for n in used_names:
@@ -167,12 +188,15 @@ def load_obj(
             )
 
     # --- geometry, from trimesh ----------------------------------------------------------
-    def rewrite(m: re.Match[str]) -> str:
-        if m.group(1) is None:
-            return ""
-        return f"usemtl m{index[m.group(2)]}"
-
-    tm_text = "mtllib __materials__.mtl\n" + _DIRECTIVE.sub(rewrite, text)
+    pieces = ["mtllib __materials__.mtl\n"]
+    pos = 0
+    for start, end, kind, arg in directives:
+        pieces.append(text[pos:start])
+        if kind == "usemtl":
+            pieces.append(f"usemtl m{index[arg]}")
+        pos = end
+    pieces.append(text[pos:])
+    tm_text = "".join(pieces)
     synthetic = "".join(f"newmtl m{i}\n" for i in range(len(names))).encode()
     geoms = _trimesh_geometry(tm_text, synthetic, path)
 
