@@ -15,18 +15,23 @@ def welded_vertex_normals(model: Model) -> list[np.ndarray]:
     normal and the seam leaves no shading crease. Using positions only (never the file's
     normals) treats a reference and its distorted versions alike.
     """
-    positions = np.concatenate([m.positions for m in model.meshes]).astype(np.float64)
+    positions = np.concatenate([m.positions for m in model.meshes]).astype(np.float32)
     offsets = np.cumsum([0] + [len(m.positions) for m in model.meshes])
     faces = np.concatenate([m.faces.astype(np.int64) + offsets[i]
                             for i, m in enumerate(model.meshes)])
-    _, weld = np.unique(positions, axis=0, return_inverse=True)
+    # Weld on the exact float32 bits (+0.0 folds -0.0 into 0.0): sorting 12-byte records is
+    # several times faster than np.unique(axis=0).
+    keys = np.ascontiguousarray(positions + np.float32(0.0)).view(np.dtype((np.void, 12)))
+    _, weld = np.unique(keys.ravel(), return_inverse=True)
     weld = weld.reshape(-1)
-    corners = positions[faces]
+    corners = positions.astype(np.float64)[faces]
     # The cross product's length is twice the triangle area: the weighting comes for free.
     face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    accumulated = np.zeros((weld.max() + 1, 3))
-    for corner in range(3):
-        np.add.at(accumulated, weld[faces[:, corner]], face_normals)
+    corner_vertices = weld[faces].ravel()
+    corner_normals = np.repeat(face_normals, 3, axis=0)
+    count = int(weld.max()) + 1
+    accumulated = np.stack([np.bincount(corner_vertices, corner_normals[:, axis], count)
+                            for axis in range(3)], axis=1)
     length = np.linalg.norm(accumulated, axis=1, keepdims=True)
     # Isolated or degenerate vertices get an arbitrary but finite normal.
     accumulated = np.where(length > 0, accumulated / np.maximum(length, 1e-300), [0.0, 0.0, 1.0])

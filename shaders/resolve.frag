@@ -1,7 +1,10 @@
 #version 330
-// Encode the resolved linear image to sRGB (IEC 61966-2-1) and flip it vertically, so that
-// glReadPixels returns rows top-first as video frames and image files expect.
-uniform sampler2D u_linear;
+// Resolve the multisampled linear image, encode it to sRGB (IEC 61966-2-1) and flip it
+// vertically, so that glReadPixels returns rows top-first as video frames and image files
+// expect. Averaging the samples here, before encoding, keeps edge anti-aliasing in linear
+// light, and doing it in one pass saves a full-screen blit.
+uniform sampler2DMS u_linear;
+uniform int u_samples;
 uniform int u_height;
 
 out vec4 frag_color;
@@ -16,5 +19,9 @@ vec3 encode_srgb(vec3 linear) {
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     p.y = u_height - 1 - p.y;
-    frag_color = vec4(encode_srgb(texelFetch(u_linear, p, 0).rgb), 1.0);
+    vec3 sum = vec3(0.0);
+    for (int i = 0; i < u_samples; ++i) {
+        sum += texelFetch(u_linear, p, i).rgb;
+    }
+    frag_color = vec4(encode_srgb(sum / float(u_samples)), 1.0);
 }

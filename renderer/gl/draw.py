@@ -2,8 +2,9 @@
 
 Colour pipeline: textures are GL_SRGB8_ALPHA8 (decoded to linear by the sampler, so filtering
 and mipmaps average linear light); shading writes linear radiance into a half-float
-multisample target; the resolve averages samples in linear light; a last pass encodes sRGB into
-an 8-bit target that is read back top row first. No tone mapping: values clip at 1.
+multisample texture; one full-screen pass averages the samples in linear light, encodes sRGB
+into an 8-bit target and flips it, which is read back top row first. No tone mapping: values
+clip at 1.
 """
 
 from __future__ import annotations
@@ -134,14 +135,14 @@ class FrameRenderer:
             samples = self.gl.max_samples
         self.samples = max(samples, 1)
         ctx = self.ctx
+        # Even with MSAA off the target is a one-sample multisample texture, so one resolve
+        # shader (sampler2DMS) serves every setting.
+        self._linear = ctx.texture(size, 4, samples=self.samples, dtype="f2")
         self._msaa_fbo = ctx.framebuffer(
-            [ctx.renderbuffer(size, 4, samples=samples, dtype="f2")],
-            ctx.depth_renderbuffer(size, samples=samples))
-        self._linear = ctx.texture(size, 4, dtype="f2")
-        self._linear.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self._linear_fbo = ctx.framebuffer([self._linear])
+            [self._linear], ctx.depth_renderbuffer(size, samples=self.samples))
         self._srgb_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4)])
         self._resolve_program["u_height"].value = self.height
+        self._resolve_program["u_samples"].value = self.samples
         self._resolve_program["u_linear"].value = 0
         self._clear = tuple(float(c) for c in srgb_to_linear(np.array(self.scene.background) / 255))
 
@@ -188,7 +189,6 @@ class FrameRenderer:
                 texture.use(0)
             batch.vao.render(moderngl.TRIANGLES)
 
-        ctx.copy_framebuffer(self._linear_fbo, self._msaa_fbo)
         ctx.disable(moderngl.DEPTH_TEST)
         self._srgb_fbo.use()
         self._linear.use(0)
@@ -204,7 +204,7 @@ class FrameRenderer:
         for texture in self._gpu_textures.values():
             texture.release()
         self._msaa_fbo.release()
-        self._linear_fbo.release()
+        self._linear.release()
         self._srgb_fbo.release()
         self._program.release()
         self._resolve_program.release()
