@@ -1,0 +1,241 @@
+"""score_clips and the score-clips command: schema, streaming, mismatches, exit codes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cli
+import renderer
+from renderer import video
+from renderer.errors import RendererError, UsageError
+from renderer.metrics import msssim, psnr, score_clips, video_dct
+from renderer.video import ClipWriter
+
+H, W, N = 176, 192, 6  # MS-SSIM needs >= 161 px on the short side
+
+
+def _frames(seed: int, n: int = N, noise: float = 0.0) -> list[np.ndarray]:
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:H, 0:W]
+    out = []
+    for i in range(n):
+        base = np.stack([(xx * 3 + i * 7) % 256, (yy * 2 + i * 5) % 256,
+                         (xx + yy + i) % 256], axis=-1).astype(np.float64)
+        base += rng.normal(0, 20, base.shape)  # texture, identical for every seed
+        if noise:
+            base += np.random.default_rng(seed * 100 + i).normal(0, noise, base.shape)
+        out.append(np.clip(np.round(base), 0, 255).astype(np.uint8))
+    return out
+
+
+def _clip(path: Path, frames: list[np.ndarray], codec: str = "ffv1") -> Path:
+    with ClipWriter(path, frames[0].shape[1], frames[0].shape[0], 30, codec,
+                    preset="ultrafast") as w:
+        for f in frames:
+            w.write(f)
+    return path
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    d = tmp_path_factory.mktemp("clips")
+    ref_frames, d1_frames, d2_frames = _frames(0), _frames(1, noise=4), _frames(2, noise=12)
+    return {
+        "dir": d,
+        "ref_frames": ref_frames, "d1_frames": d1_frames, "d2_frames": d2_frames,
+        "ref": _clip(d / "ref.mkv", ref_frames),
+        "d1": _clip(d / "d1.mkv", d1_frames),
+        "d2": _clip(d / "d2", d2_frames, "png"),
+        "short": _clip(d / "short.mkv", d1_frames[:4]),
+        "h264_ref": _clip(d / "ref.mp4", ref_frames, "h264"),
+        "h264_dist": _clip(d / "dist.mp4", d2_frames, "h264"),
+        "small": _clip(d / "small.mkv", [f[:100] for f in ref_frames]),
+    }
+
+
+def _luma(rgb: np.ndarray) -> np.ndarray:
+    return rgb.astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+
+
+def test_schema_and_values_on_rgb_clips(clips: dict) -> None:
+    result = renderer.score_clips(clips["ref"], [clips["d1"], clips["d2"]], progress=False)
+    assert result["reference"] == str(clips["ref"])
+    assert [r["distorted"] for r in result["results"]] == [str(clips["d1"]), str(clips["d2"])]
+    for res, frames in zip(result["results"], (clips["d1_frames"], clips["d2_frames"]),
+                           strict=True):
+        assert res["frames"] == N
+        m = res["metrics"]
+        assert set(m) == {"psnr", "msssim", "dct"}
+        for name in m:
+            s = m[name]
+            assert len(s["per_frame"]) == N
+            assert s["mean"] == pytest.approx(np.mean(s["per_frame"]))
+            assert s["min"] == min(s["per_frame"]) and s["max"] == max(s["per_frame"])
+        # independent per-frame values from the known frames (BT.601 luma, float64)
+        ys = [(_luma(r), _luma(d)) for r, d in zip(clips["ref_frames"], frames, strict=True)]
+        mses = [np.mean((r - d) ** 2) for r, d in ys]
+        np.testing.assert_allclose(m["psnr"]["per_frame"],
+                                   [10 * math.log10(255**2 / e) for e in mses], atol=1e-4)
+        assert m["psnr"]["psnr_of_mean_mse"] == pytest.approx(
+            10 * math.log10(255**2 / np.mean(mses)), abs=1e-4)
+        assert m["psnr"]["capped_frames"] == 0
+        np.testing.assert_allclose(m["msssim"]["per_frame"],
+                                   [msssim(r, d) for r, d in ys], atol=1e-6)
+        np.testing.assert_allclose(m["dct"]["per_frame"],
+                                   [video_dct(r, d) for r, d in ys], rtol=1e-4)
+    # more noise scores worse on every metric
+    a, b = (r["metrics"] for r in result["results"])
+    assert a["psnr"]["mean"] > b["psnr"]["mean"]
+    assert a["msssim"]["mean"] > b["msssim"]["mean"]
+    assert a["dct"]["mean"] < b["dct"]["mean"]
+    json.dumps(result)  # plain JSON types only
+
+
+def test_identical_clips(clips: dict) -> None:
+    result = score_clips(clips["h264_ref"], clips["h264_ref"], progress=False)
+    m = result["results"][0]["metrics"]
+    assert m["psnr"]["per_frame"] == [100.0] * N and m["psnr"]["capped_frames"] == N
+    assert m["psnr"]["psnr_of_mean_mse"] == 100.0
+    assert m["msssim"]["mean"] == pytest.approx(1.0, abs=1e-7)
+    assert m["dct"]["mean"] == 0.0
+
+
+def test_channel_rgb_is_mean_of_channels(clips: dict) -> None:
+    result = score_clips(clips["ref"], clips["d1"], metrics=["psnr"], channel="rgb",
+                         progress=False)
+    want = [np.mean([psnr(r[..., c], d[..., c]) for c in range(3)])
+            for r, d in zip(clips["ref_frames"], clips["d1_frames"], strict=True)]
+    np.testing.assert_allclose(result["results"][0]["metrics"]["psnr"]["per_frame"], want,
+                               atol=1e-9)
+
+
+def test_yuv_clips_use_stored_y(clips: dict) -> None:
+    result = score_clips(clips["h264_ref"], clips["h264_dist"], metrics=["psnr"],
+                         progress=False)
+    ys = [(r.astype(np.float64), d.astype(np.float64)) for r, d in
+          zip(video.iter_frames(clips["h264_ref"]), video.iter_frames(clips["h264_dist"]),
+              strict=True)]
+    want = [10 * math.log10(255**2 / np.mean((r - d) ** 2)) for r, d in ys]
+    np.testing.assert_allclose(result["results"][0]["metrics"]["psnr"]["per_frame"], want,
+                               atol=1e-9)
+
+
+def test_reference_decoded_once(clips: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    from renderer.metrics import score as score_mod
+    calls: list[str] = []
+    real = score_mod.iter_frames
+
+    def counting(path, *args, **kwargs):
+        calls.append(str(path))
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(score_mod, "iter_frames", counting)
+    score_clips(clips["ref"], [clips["d1"], clips["d2"], clips["d1"]], metrics=["psnr"],
+                progress=False)
+    assert calls.count(str(clips["ref"])) == 1
+    assert len(calls) == 4
+
+
+def test_size_mismatch(clips: dict) -> None:
+    with pytest.raises(RendererError, match=r"small\.mkv: frame size 192x100 differs"):
+        score_clips(clips["ref"], clips["small"], progress=False)
+
+
+def test_frame_count_mismatch_and_truncate(clips: dict) -> None:
+    with pytest.raises(RendererError, match=r"short\.mkv: 4 frames but the reference .* has 6"):
+        score_clips(clips["ref"], clips["short"], progress=False)
+    warnings: list[str] = []
+    result = score_clips(clips["ref"], clips["short"], truncate=True, metrics=["psnr"],
+                         progress=False, warn=warnings.append)
+    assert result["results"][0]["frames"] == 4
+    assert len(warnings) == 1 and "scoring the first 4 frames" in warnings[0]
+    assert result["warnings"] == warnings
+
+
+def test_bad_arguments(clips: dict, tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="unknown metric ssim"):
+        score_clips(clips["ref"], clips["d1"], metrics=["ssim"])
+    with pytest.raises(UsageError, match="unknown channel"):
+        score_clips(clips["ref"], clips["d1"], channel="u")
+    with pytest.raises(RendererError, match="missing.mp4: no such file"):
+        score_clips(clips["ref"], tmp_path / "missing.mp4")
+    tiny = _clip(tmp_path / "tiny.mkv", [f[:120, :150] for f in _frames(0, 2)])
+    with pytest.raises(RendererError, match="MS-SSIM .* at least 161x161"):
+        score_clips(tiny, tiny)
+    assert score_clips(tiny, tiny, metrics=["psnr", "dct"], progress=False)["results"]
+
+
+def test_truncated_file(clips: dict, tmp_path: Path) -> None:
+    data = Path(clips["h264_ref"]).read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])  # the index (moov) is at the end: unreadable
+    with pytest.raises(RendererError, match=r"cut\.mp4: not a readable video"):
+        score_clips(clips["h264_ref"], cut)
+    mkv = tmp_path / "ref_copy.mkv"
+    video.subprocess.run([video.ffmpeg_exe(), "-v", "error", "-i", str(clips["h264_ref"]),
+                          "-c", "copy", str(mkv)], check=True)
+    data = mkv.read_bytes()
+    cut_mkv = tmp_path / "cut.mkv"
+    cut_mkv.write_bytes(data[: len(data) * 2 // 3])
+    with pytest.raises(RendererError, match=r"cut\.mkv: only \d frames readable but its header"):
+        score_clips(clips["h264_ref"], cut_mkv)
+
+
+# ------------------------------------------------------------------------------- CLI
+
+
+def _cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    with pytest.raises(SystemExit) as exc:
+        cli.main_score(argv)
+    out, err = capsys.readouterr()
+    return int(exc.value.code), out, err
+
+
+def test_cli_table_json_csv(clips: dict, tmp_path: Path, capsys) -> None:
+    js, cs = tmp_path / "out.json", tmp_path / "out.csv"
+    code, out, err = _cli([str(clips["ref"]), str(clips["d1"]), str(clips["d2"]),
+                           "--json", str(js), "--csv", str(cs)], capsys)
+    assert code == 0, err
+    assert "reference:" in out and "d1.mkv" in out and "MS-SSIM" in out
+    data = json.loads(js.read_text())
+    assert [r["frames"] for r in data["results"]] == [N, N]
+    rows = list(csv.DictReader(cs.open()))
+    assert len(rows) == 2 * N
+    assert rows[0].keys() == {"distorted", "frame", "psnr", "msssim", "dct"}
+    assert float(rows[N]["psnr"]) == pytest.approx(
+        data["results"][1]["metrics"]["psnr"]["per_frame"][0], abs=1e-6)
+
+
+def test_cli_json_stdout_and_metrics(clips: dict, capsys) -> None:
+    code, out, err = _cli([str(clips["ref"]), str(clips["d1"]), "--json", "-",
+                           "--metrics", "psnr,dct", "--quiet"], capsys)
+    assert code == 0 and err == ""
+    data = json.loads(out)
+    assert set(data["results"][0]["metrics"]) == {"psnr", "dct"}
+
+
+def test_cli_errors_and_exit_codes(clips: dict, tmp_path: Path, capsys) -> None:
+    code, out, err = _cli([str(clips["ref"]), str(tmp_path / "nope.mp4")], capsys)
+    assert code == 1 and "nope.mp4: no such file" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    code, _, err = _cli([str(clips["ref"]), str(clips["short"])], capsys)
+    assert code == 1 and "--truncate" in err
+    code, out, err = _cli([str(clips["ref"]), str(clips["short"]), "--truncate",
+                           "--metrics", "psnr"], capsys)
+    assert code == 0 and "warning: frame counts differ" in err
+    code, _, err = _cli([str(clips["ref"]), str(clips["d1"]), "--metrics", "vmaf"], capsys)
+    assert code == 2 and "unknown metric vmaf" in err
+    code, _, err = _cli([str(clips["ref"]), str(clips["d1"]), "--channel", "u"], capsys)
+    assert code == 2
+    code, _, err = _cli([str(clips["ref"])], capsys)
+    assert code == 2
+    # no half-written JSON at the final path after a failure
+    js = tmp_path / "fail.json"
+    code, _, _ = _cli([str(clips["ref"]), str(clips["small"]), "--json", str(js)], capsys)
+    assert code == 1 and not js.exists()
