@@ -329,3 +329,75 @@ def test_shared_assets_render_both_modes(relative, extra, tmp_path, capsys):
         assert len(frames) == 5
         # The model is on screen: the frame is not all background.
         assert (np.abs(frames[0].astype(int) - 128).sum(axis=2) > 12).mean() > 0.01
+
+
+FOUR_COLOURS = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 255]]], np.uint8)
+
+
+def _quad_texture_png(path: Path) -> None:
+    # Top-left red, top-right green, bottom-left blue, bottom-right white, as stored.
+    Image.fromarray(np.repeat(np.repeat(FOUR_COLOURS, 8, 0), 8, 1)).save(path)
+
+
+def _write_obj_quad(folder: Path) -> Path:
+    _quad_texture_png(folder / "four.png")
+    (folder / "q.mtl").write_text("newmtl a\nmap_Kd four.png\n")
+    (folder / "q.obj").write_text("mtllib q.mtl\nv -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\n"
+                                  "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl a\nf 1/1 2/2 3/3 4/4\n")
+    return folder / "q.obj"
+
+
+def _write_gltf_quad(folder: Path) -> Path:
+    import base64
+
+    _quad_texture_png(folder / "four.png")
+    positions = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], np.float32)
+    # glTF puts UV (0, 0) at the top-left of the image.
+    uvs = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], np.float32)
+    indices = np.array([0, 1, 2, 0, 2, 3], np.uint16)
+    blob = positions.tobytes() + uvs.tobytes() + indices.tobytes()
+    gltf = {
+        "asset": {"version": "2.0"},
+        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1},
+                                    "indices": 2, "material": 0}]}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}],
+        "textures": [{"source": 0}], "images": [{"uri": "four.png"}],
+        "buffers": [{"byteLength": len(blob),
+                     "uri": "data:application/octet-stream;base64,"
+                            + base64.b64encode(blob).decode()}],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48},
+                        {"buffer": 0, "byteOffset": 48, "byteLength": 32},
+                        {"buffer": 0, "byteOffset": 80, "byteLength": 12}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+             "min": [-1, -1, 0], "max": [1, 1, 0]},
+            {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC2"},
+            {"bufferView": 2, "componentType": 5123, "count": 6, "type": "SCALAR"},
+        ],
+    }
+    (folder / "q.gltf").write_text(json.dumps(gltf))
+    return folder / "q.gltf"
+
+
+@pytest.mark.parametrize("writer", [_write_obj_quad, _write_gltf_quad], ids=["obj", "gltf"])
+def test_texture_orientation_from_files(writer, tmp_path, capsys):
+    folder = tmp_path / "m"
+    folder.mkdir()
+    model = writer(folder)
+    out = tmp_path / "q.mkv"
+    code, _, err = run_cli([str(model), "--mode", "albedo", "--codec", "ffv1", "-o", str(out),
+                            "--width", "120", "--height", "120", "--duration", "0.1", "--fps",
+                            "10", "--quiet"], capsys)
+    assert code == 0, err
+    frame = next(iter(iter_frames(out, kind="rgb")))
+    sidecar = json.loads(out.with_suffix(".json").read_text())
+    proj = np.array(sidecar["camera"]["projection_matrix"]) @ np.array(
+        sidecar["camera"]["view_matrix"])
+    seen = []
+    for x, y in [(-0.5, 0.5), (0.5, 0.5), (-0.5, -0.5), (0.5, -0.5)]:
+        c = proj @ np.array([x, y, 0, 1])
+        col = round((c[0] / c[3] + 1) / 2 * 120 - 0.5)
+        row = round((1 - c[1] / c[3]) / 2 * 120 - 0.5)
+        seen.append(tuple(int(v) for v in frame[row, col]))
+    assert seen == [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 255)]
