@@ -1,0 +1,281 @@
+"""The job graph of a study and the keys that make it resumable.
+
+Four stages: distort (model x distortion), render the reference (model x mode), render each
+distorted version with the reference's framing (model x distortion x mode), score (model x
+mode: one reference decode against all its distorted clips).
+
+A job's key is the sha256 of what determines its output: the bytes of the model file and
+every file it pulls in (MTL, textures, glTF buffers), its parameters, the resolved scene,
+the package version, and the keys of the jobs it depends on. Paths do not enter the key, so
+a study folder can move and still resume.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from ..errors import UsageError
+from ..scene import Scene, apply_overrides, load_scene
+from .manifest import Manifest, ManifestError
+
+STAGES = ("distort", "render", "score")
+_MAP_LINE = re.compile(r"^\s*(map_\w+|bump|disp|decal|refl|norm)\s+(.+?)\s*$", re.IGNORECASE)
+_MTLLIB = re.compile(r"^\s*mtllib\s+(.+?)\s*$", re.MULTILINE)
+
+
+@dataclass
+class Job:
+    id: str
+    stage: str
+    spec: dict[str, Any]
+    base: dict[str, Any]                      # key material apart from the dependencies
+    deps: list[str] = field(default_factory=list)        # must all succeed
+    soft: dict[str, str] = field(default_factory=dict)   # distortion name -> render job id
+    outputs: list[Path] = field(default_factory=list)
+    model: str = ""
+    distortion: str | None = None
+    mode: str | None = None
+
+
+def canonical(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def job_key(base: dict[str, Any], deps: dict[str, str]) -> str:
+    return hashlib.sha256(canonical({"job": base, "deps": deps}).encode()).hexdigest()
+
+
+class FileHasher:
+    """sha256 of files, each read once per run."""
+
+    def __init__(self) -> None:
+        self._cache: dict[str, str] = {}
+
+    def __call__(self, path: Path) -> str:
+        resolved = str(Path(path).resolve())
+        if resolved not in self._cache:
+            digest = hashlib.sha256()
+            try:
+                with open(resolved, "rb") as handle:
+                    for block in iter(lambda: handle.read(1 << 20), b""):
+                        digest.update(block)
+                self._cache[resolved] = digest.hexdigest()
+            except OSError as exc:
+                # The job that reads it will fail with the loader's message; the key only
+                # has to differ from any key of a readable file.
+                self._cache[resolved] = f"unreadable:{type(exc).__name__}"
+        return self._cache[resolved]
+
+
+def _existing(folder: Path, reference: str) -> Path | None:
+    """The file an MTL/OBJ line names: the longest tail of its tokens that exists.
+
+    Texture statements carry options before the file name (``map_Kd -s 1 1 1 a b.png``) and
+    file names may hold spaces, so the tail is tried from longest to shortest.
+    """
+    tokens = reference.replace("\\", "/").split()
+    for start in range(len(tokens)):
+        candidate = folder / " ".join(tokens[start:])
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def model_files(path: Path, texture: Path | None) -> list[Path]:
+    """The model file and the files it references, without loading the model."""
+    files = [path]
+    if texture is not None:
+        files.append(texture)
+    if not path.is_file():
+        return files
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".obj":
+            text = path.read_bytes().decode("utf-8", "replace")
+            for match in _MTLLIB.finditer(text):
+                mtl = _existing(path.parent, match.group(1))
+                if mtl is None:
+                    continue
+                files.append(mtl)
+                for line in mtl.read_bytes().decode("utf-8", "replace").splitlines():
+                    found = _MAP_LINE.match(line)
+                    if found:
+                        image = _existing(mtl.parent, found.group(2))
+                        if image is not None:
+                            files.append(image)
+        elif suffix == ".gltf":
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            for entry in doc.get("buffers", []) + doc.get("images", []):
+                uri = entry.get("uri") if isinstance(entry, dict) else None
+                if isinstance(uri, str) and not uri.startswith("data:"):
+                    from urllib.parse import unquote
+
+                    candidate = path.parent / unquote(uri)
+                    if candidate.is_file():
+                        files.append(candidate)
+    except (OSError, ValueError):
+        pass
+    unique: dict[str, Path] = {}
+    for f in files:
+        unique.setdefault(str(f.resolve()), f)
+    return list(unique.values())
+
+
+def model_digest(path: Path, texture: Path | None, hasher: FileHasher) -> dict[str, str]:
+    """{file name relative to the model's folder: sha256}; 'missing' for absent files."""
+    digest = {}
+    for f in model_files(path, texture):
+        try:
+            name = f.resolve().relative_to(path.parent.resolve()).as_posix()
+        except ValueError:
+            name = f.name
+        digest[name] = hasher(f) if f.is_file() else "missing"
+    return digest
+
+
+@dataclass
+class Plan:
+    manifest: Manifest
+    out_dir: Path
+    scene: Scene
+    jobs: dict[str, Job]                       # in dependency order
+
+    def ledger(self, job: Job) -> Path:
+        return self.out_dir / "jobs" / f"{job.id}.json"
+
+    def relative(self, path: Path | str) -> str:
+        try:
+            return Path(path).relative_to(self.out_dir).as_posix()
+        except ValueError:
+            return str(path)
+
+
+def resolve_scene(manifest: Manifest) -> Scene:
+    try:
+        return load_scene(manifest.scene, **manifest.scene_overrides)
+    except UsageError as exc:
+        line = 1
+        text = manifest.path.read_text(encoding="utf-8") if manifest.path.is_file() else ""
+        for number, content in enumerate(text.splitlines(), start=1):
+            if re.match(r"^\s*\[\s*render\s*\]", content) or (
+                    re.match(r"^\s*scene\s*=", content) and line == 1):
+                line = number
+        raise ManifestError(f"{manifest.path}:{line}: {exc}") from None
+
+
+def build_plan(manifest: Manifest, out_dir: Path) -> Plan:
+    from ..video import clip_suffix
+
+    out_dir = Path(out_dir).resolve()
+    scene = resolve_scene(manifest)
+    encoder = {"codec": "h264", "crf": 18, "preset": "medium", "backend": "auto",
+               **manifest.encoder}
+    suffix = clip_suffix(encoder["codec"])
+    hasher = FileHasher()
+    jobs: dict[str, Job] = {}
+    distort_jobs: list[Job] = []
+    reference_jobs: list[Job] = []
+    distorted_jobs: list[Job] = []
+    score_jobs: list[Job] = []
+    # The backend picks the GL implementation, not the pixels' definition; keep it out of
+    # the key so a study rendered with EGL resumes under OSMesa.
+    encoder_key = {k: v for k, v in encoder.items() if k != "backend"}
+    for model in manifest.models:
+        inputs = model_digest(model.path, model.texture, hasher)
+        model_scene = apply_overrides(scene, up=model.up) if model.up else scene
+        stem = model.path.stem
+        distorted_name = f"{stem}.glb" if model.path.suffix.lower() in (".gltf", ".glb") \
+            else f"{stem}.obj"
+        distortions = manifest.distortions_for(model.name)
+        for dist in distortions:
+            out = out_dir / "models" / model.name / dist.name
+            job = Job(
+                id=f"distort/{model.name}/{dist.name}", stage="distort",
+                spec={"model": str(model.path),
+                      "texture": str(model.texture) if model.texture else None,
+                      "allow_missing_textures": model.allow_missing_textures,
+                      "options": dict(dist.options), "out_dir": str(out)},
+                base={"stage": "distort", "version": __version__, "inputs": inputs,
+                      "options": dist.options, "stem": distorted_name,
+                      "allow_missing_textures": model.allow_missing_textures},
+                outputs=[out / distorted_name, out / "distortion.json"],
+                model=model.name, distortion=dist.name)
+            distort_jobs.append(job)
+        for mode in manifest.modes:
+            clips = out_dir / "clips" / model.name / mode
+            ref_clip = clips / f"reference{suffix}"
+            ref = Job(
+                id=f"render/{model.name}/{mode}/reference", stage="render",
+                spec={"model": str(model.path),
+                      "texture": str(model.texture) if model.texture else None,
+                      "allow_missing_textures": model.allow_missing_textures,
+                      "mode": mode, "clip": str(ref_clip), "scene": model_scene,
+                      "encoder": encoder},
+                base={"stage": "render", "version": __version__, "inputs": inputs,
+                      "mode": mode, "scene": model_scene.to_dict(), "encoder": encoder_key,
+                      "allow_missing_textures": model.allow_missing_textures},
+                outputs=[ref_clip, ref_clip.with_suffix(".json")],
+                model=model.name, mode=mode)
+            reference_jobs.append(ref)
+            soft: dict[str, str] = {}
+            for dist in distortions:
+                clip = clips / f"{dist.name}{suffix}"
+                source = out_dir / "models" / model.name / dist.name / distorted_name
+                job = Job(
+                    id=f"render/{model.name}/{mode}/{dist.name}", stage="render",
+                    spec={"model": str(source), "mode": mode, "clip": str(clip),
+                          "scene": model_scene, "encoder": encoder,
+                          "camera_from": str(ref_clip.with_suffix(".json"))},
+                    base={"stage": "render", "version": __version__, "mode": mode,
+                          "scene": model_scene.to_dict(), "encoder": encoder_key,
+                          "camera_from": "reference"},
+                    deps=[f"distort/{model.name}/{dist.name}", ref.id],
+                    outputs=[clip, clip.with_suffix(".json")],
+                    model=model.name, distortion=dist.name, mode=mode)
+                distorted_jobs.append(job)
+                soft[dist.name] = job.id
+            if distortions:
+                out = out_dir / "scores" / model.name / f"{mode}.json"
+                score_jobs.append(Job(
+                    id=f"score/{model.name}/{mode}", stage="score",
+                    spec={"reference": str(ref_clip), "metrics": list(manifest.metrics),
+                          "out": str(out)},
+                    base={"stage": "score", "version": __version__,
+                          "metrics": list(manifest.metrics)},
+                    deps=[ref.id], soft=soft, outputs=[out], model=model.name, mode=mode))
+    for job in distort_jobs + reference_jobs + distorted_jobs + score_jobs:
+        jobs[job.id] = job
+    plan = Plan(manifest, out_dir, scene, jobs)
+    for job in jobs.values():
+        job.spec["id"] = job.id
+        job.spec["stage"] = job.stage
+        job.spec["ledger"] = str(plan.ledger(job))
+        job.spec["outputs"] = [plan.relative(p) for p in job.outputs]
+    return plan
+
+
+def finalize(plan: Plan, job: Job, keys: dict[str, str], succeeded: set[str]) -> str:
+    """Fix the job's key from its dependencies' keys; a score job scores what rendered."""
+    deps = {dep: keys[dep] for dep in job.deps}
+    if job.soft:
+        scored = [(name, jid) for name, jid in job.soft.items() if jid in succeeded]
+        for name, jid in scored:
+            deps[f"{name}={jid}"] = keys[jid]
+        job.spec["distorted"] = [(name, plan.jobs[jid].spec["clip"]) for name, jid in scored]
+    job.spec["key"] = job_key(job.base, deps)
+    return job.spec["key"]
+
+
+def is_current(plan: Plan, job: Job) -> bool:
+    """True when the ledger holds this job's key and every output exists."""
+    try:
+        entry = json.loads(plan.ledger(job).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return entry.get("key") == job.spec.get("key") and all(p.exists() for p in job.outputs)

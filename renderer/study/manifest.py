@@ -1,0 +1,424 @@
+"""Study manifests (TOML): models x distortions x modes, with errors that name the line.
+
+tomllib reports positions only for syntax errors, so for a bad key or value the line is
+found again by scanning the text: the scanner follows ``[table]`` / ``[[array]]`` headers
+and counts array entries, which is enough to locate ``key = ...`` inside the n-th
+``[[distortion]]``. Every error is ``MANIFEST:LINE: message``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import UsageError
+
+MODES = ("shaded", "albedo")
+METRICS = ("psnr", "msssim", "dct")
+TOP_KEYS = {"scene", "modes", "metrics", "render", "model", "distortion"}
+MODEL_KEYS = {"name", "path", "up", "texture", "allow_missing_textures"}
+# Scene fields a study may override (renderer/scene.py), light fields as light_<name>,
+# and the encoder settings of render-turntable.
+SCENE_KEYS = {"width", "height", "duration", "fps", "degrees", "up", "background", "fov_y",
+              "margin", "msaa", "anisotropy", "normals"}
+LIGHT_KEYS = {"light_slant", "light_tilt", "light_ambient", "light_diffuse",
+              "light_cone_softness", "light_specular"}
+ENCODER_KEYS = {"codec", "crf", "preset", "backend"}
+RENDER_KEYS = SCENE_KEYS | LIGHT_KEYS | ENCODER_KEYS
+CODECS = ("h264", "h264-lossless", "ffv1")
+BACKENDS = ("auto", "egl", "osmesa")
+# distort-mesh options (renderer.distort keyword arguments).
+OPERATIONS = ("quantize", "simplify", "smooth", "jpeg", "subsample")
+DISTORT_OPTIONS = {"smooth_method": ("laplacian", "taubin"),
+                   "smooth_weights": ("uniform", "cotangent"),
+                   "simplify_method": ("texture", "plain"),
+                   "subsample_filter": ("bilinear", "bilinear-point")}
+DISTORT_NUMBERS = {"smooth_lambda", "smooth_mu"}
+DISTORTION_KEYS = ({"name", "models", "preset"} | set(OPERATIONS) | set(DISTORT_OPTIONS)
+                   | DISTORT_NUMBERS)
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+RESERVED_NAMES = {"reference"}
+
+
+class ManifestError(UsageError):
+    """A manifest that cannot describe a study; the message starts with ``FILE:LINE:``."""
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    name: str
+    path: Path
+    up: str | None = None
+    texture: Path | None = None
+    allow_missing_textures: bool = False
+
+
+@dataclass(frozen=True)
+class DistortionEntry:
+    name: str
+    options: dict[str, Any]        # renderer.distort keyword arguments, presets resolved
+    models: tuple[str, ...] | None = None
+    preset: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Manifest:
+    path: Path
+    scene: str | Path
+    modes: tuple[str, ...]
+    metrics: tuple[str, ...]
+    scene_overrides: dict[str, Any] = field(default_factory=dict)
+    encoder: dict[str, Any] = field(default_factory=dict)
+    models: tuple[ModelEntry, ...] = ()
+    distortions: tuple[DistortionEntry, ...] = ()
+
+    def distortions_for(self, model: str) -> list[DistortionEntry]:
+        return [d for d in self.distortions if d.models is None or model in d.models]
+
+
+# --- locating lines --------------------------------------------------------------------------
+
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(r"""^\s*(?:"([^"]+)"|'([^']+)'|([A-Za-z0-9_\-]+))\s*=""")
+
+
+class _Locator:
+    """Line numbers of table headers and keys, as (table, index) -> {key: line}."""
+
+    def __init__(self, text: str) -> None:
+        self.headers: dict[tuple[str, int], int] = {}
+        self.keys: dict[tuple[str, int], dict[str, int]] = {("", 0): {}}
+        counts: dict[str, int] = {}
+        current = ("", 0)
+        depth = 0  # inside a multi-line array or string, keys are not keys
+        in_string: str | None = None
+        for number, line in enumerate(text.splitlines(), start=1):
+            if in_string is not None:
+                if in_string in line:
+                    in_string = None
+                continue
+            if depth == 0:
+                header = _HEADER.match(line)
+                if header and not _KEY.match(line):
+                    name = header.group(2).replace('"', "").replace("'", "").strip()
+                    if header.group(1) == "[[":
+                        index = counts.get(name, -1) + 1
+                        counts[name] = index
+                    else:
+                        index = 0
+                    current = (name, index)
+                    self.headers.setdefault(current, number)
+                    self.keys.setdefault(current, {})
+                    continue
+                key = _KEY.match(line)
+                if key:
+                    name = next(g for g in key.groups() if g is not None)
+                    self.keys.setdefault(current, {}).setdefault(name, number)
+            value = line.split("#", 1)[0]
+            for quote in ('"""', "'''"):
+                if value.count(quote) % 2 == 1:
+                    in_string = quote
+            depth = max(depth + value.count("[") - value.count("]"), 0) if "=" in value \
+                or depth else 0
+
+    def line(self, table: str, index: int, key: str | None = None) -> int:
+        if key is not None:
+            found = self.keys.get((table, index), {}).get(key)
+            if found is not None:
+                return found
+        return self.headers.get((table, index), 1)
+
+
+# --- parsing ---------------------------------------------------------------------------------
+
+class _Parser:
+    def __init__(self, path: Path, text: str) -> None:
+        self.path = path
+        self.loc = _Locator(text)
+
+    def fail(self, message: str, table: str = "", index: int = 0,
+             key: str | None = None) -> ManifestError:
+        return ManifestError(f"{self.path}:{self.loc.line(table, index, key)}: {message}")
+
+    @staticmethod
+    def where(table: str, entry: dict[str, Any]) -> str:
+        name = entry.get("name")
+        return f"[[{table}]] {name!r}" if isinstance(name, str) else f"[[{table}]]"
+
+    def unknown_keys(self, data: dict[str, Any], allowed: set[str], table: str, index: int,
+                     where: str) -> None:
+        for key in data:
+            if key not in allowed:
+                raise self.fail(f"unknown key {key!r} in {where} (expected one of "
+                                f"{', '.join(sorted(allowed))})", table, index, key)
+
+    def string(self, data: dict[str, Any], key: str, table: str, index: int, where: str,
+               *, required: bool = False) -> str | None:
+        value = data.get(key)
+        if value is None:
+            if required:
+                raise self.fail(f"{where} needs {key} = \"...\"", table, index)
+            return None
+        if not isinstance(value, str) or not value:
+            raise self.fail(f"{key} in {where} must be a non-empty string, not {value!r}",
+                            table, index, key)
+        return value
+
+    def string_list(self, value: Any, key: str, table: str, index: int, where: str,
+                    choices: tuple[str, ...] | None = None) -> tuple[str, ...]:
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list) or not value or \
+                not all(isinstance(v, str) for v in value):
+            raise self.fail(f"{key} in {where} must be a non-empty list of strings",
+                            table, index, key)
+        if len(set(value)) != len(value):
+            raise self.fail(f"{key} in {where} lists a value twice", table, index, key)
+        if choices is not None:
+            for v in value:
+                if v not in choices:
+                    raise self.fail(f"{key} in {where}: {v!r} is not one of "
+                                    f"{', '.join(choices)}", table, index, key)
+        return tuple(value)
+
+    def resolve(self, text: str) -> Path:
+        path = Path(text).expanduser()
+        return path if path.is_absolute() else (self.path.parent / path)
+
+    def name(self, data: dict[str, Any], table: str, index: int, seen: set[str]) -> str:
+        where = self.where(table, data)
+        name = self.string(data, "name", table, index, where, required=True)
+        assert name is not None
+        if not NAME_RE.match(name) or name.lower() in RESERVED_NAMES:
+            raise self.fail(f"name {name!r} in {where} must be letters, digits and ._+- "
+                            f"(it names output files; 'reference' is taken)", table, index,
+                            "name")
+        if name in seen:
+            raise self.fail(f"{where}: name {name!r} is used twice", table, index, "name")
+        seen.add(name)
+        return name
+
+    # --- sections ---
+
+    def render(self, data: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+        if data is None:
+            return {}, {}
+        if not isinstance(data, dict):
+            raise self.fail("render must be a table: [render]", "", 0, "render")
+        flat: dict[str, Any] = {}
+        origin: dict[str, tuple[str, str]] = {}  # flat key -> (table, key) for line lookup
+        for key, value in data.items():
+            if key == "light" and isinstance(value, dict):
+                for sub, subvalue in value.items():
+                    flat[f"light_{sub}"] = subvalue
+                    origin[f"light_{sub}"] = ("render.light", sub)
+            else:
+                flat[key] = value
+                origin[key] = ("render", key)
+        for key, value in flat.items():
+            table, lookup = origin[key]
+
+            def bad(what: str, table: str = table, lookup: str = lookup,
+                    key: str = key, value: Any = value) -> ManifestError:
+                return self.fail(f"{key} = {value!r} in [render]: {what}", table, 0, lookup)
+
+            if key not in RENDER_KEYS:
+                raise self.fail(f"unknown key {lookup!r} in [{table}] (expected one of "
+                                f"{', '.join(sorted(RENDER_KEYS))})", table, 0, lookup)
+            if key in ("width", "height", "msaa", "crf") and (
+                    isinstance(value, bool) or not isinstance(value, int) or value < 0):
+                raise bad("expected a non-negative integer")
+            if key in ("duration", "fps", "degrees", "fov_y", "margin", "anisotropy") or (
+                    key.startswith("light_") and key != "light_specular"):
+                if isinstance(value, bool) or not isinstance(value, numbers.Real) or \
+                        not math.isfinite(value):
+                    raise bad("expected a number")
+            if key == "light_specular" and not isinstance(value, bool):
+                raise bad("expected true or false")
+            if key == "codec" and value not in CODECS:
+                raise bad(f"expected one of {', '.join(CODECS)}")
+            if key == "backend" and value not in BACKENDS:
+                raise bad(f"expected one of {', '.join(BACKENDS)}")
+            if key == "crf" and not 0 <= value <= 51:
+                raise bad("expected 0-51")
+            if key == "up" and value not in ("y", "z"):
+                raise bad("expected 'y' or 'z'")
+            if key == "normals" and value not in ("computed", "file"):
+                raise bad("expected 'computed' or 'file'")
+            if key == "background":
+                if not isinstance(value, list) or len(value) != 3 or not all(
+                        isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255
+                        for c in value):
+                    raise bad("expected three sRGB values in 0-255")
+                flat[key] = tuple(value)
+        encoder = {k: v for k, v in flat.items() if k in ENCODER_KEYS}
+        scene = {k: v for k, v in flat.items() if k not in ENCODER_KEYS}
+        return scene, encoder
+
+    def model(self, data: Any, index: int, seen: set[str]) -> ModelEntry:
+        if not isinstance(data, dict):
+            raise self.fail("model must be an array of tables: [[model]]", "", 0, "model")
+        name = self.name(data, "model", index, seen)
+        where = self.where("model", data)
+        self.unknown_keys(data, MODEL_KEYS, "model", index, where)
+        path = self.string(data, "path", "model", index, where, required=True)
+        up = self.string(data, "up", "model", index, where)
+        if up is not None and up not in ("y", "z"):
+            raise self.fail(f"up in {where} must be 'y' or 'z', not {up!r}", "model", index,
+                            "up")
+        texture = self.string(data, "texture", "model", index, where)
+        allow = data.get("allow_missing_textures", False)
+        if not isinstance(allow, bool):
+            raise self.fail(f"allow_missing_textures in {where} must be true or false",
+                            "model", index, "allow_missing_textures")
+        assert path is not None
+        return ModelEntry(name, self.resolve(path), up,
+                          self.resolve(texture) if texture else None, allow)
+
+    def operation(self, op: str, value: Any, where: str, index: int, key: str) -> Any:
+        def bad(what: str) -> ManifestError:
+            return self.fail(f"{op} = {value!r} in {where}: {what}", "distortion", index, key)
+
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise bad("expected a number")
+        if op in ("quantize", "smooth", "jpeg"):
+            if isinstance(value, float):
+                if not value.is_integer():
+                    raise bad("expected an integer")
+                value = int(value)
+            lo, hi, what = {"quantize": (4, 24, "bits must be an integer from 4 to 24"),
+                            "smooth": (0, None, "iterations must be a non-negative integer"),
+                            "jpeg": (1, 100, "quality must be an integer from 1 to 100")}[op]
+            if value < lo or (hi is not None and value > hi):
+                raise bad(what)
+            return int(value)
+        if not math.isfinite(value) or not 0.0 < value < 1.0:
+            raise bad("fraction must be strictly between 0 and 1")
+        return float(value)
+
+    def distortion(self, data: Any, index: int, seen: set[str],
+                   models: dict[str, ModelEntry]) -> DistortionEntry:
+        if not isinstance(data, dict):
+            raise self.fail("distortion must be an array of tables: [[distortion]]", "", 0,
+                            "distortion")
+        name = self.name(data, "distortion", index, seen)
+        where = self.where("distortion", data)
+        self.unknown_keys(data, DISTORTION_KEYS, "distortion", index, where)
+        options: dict[str, Any] = {}
+        presets: tuple[str, ...] = ()
+        if "preset" in data:
+            presets = self.string_list(data["preset"], "preset", "distortion", index, where)
+            from ..distort.presets import preset as lookup_preset
+
+            for preset in presets:
+                try:
+                    values = lookup_preset(preset)
+                except UsageError as exc:
+                    raise self.fail(f"{where}: {exc}", "distortion", index, "preset") from None
+                for op, value in values.items():
+                    if op in options:
+                        raise self.fail(f"{where}: presets set {op} twice", "distortion",
+                                        index, "preset")
+                    options[op] = value
+        for op in OPERATIONS:
+            if op in data:
+                if op in options:
+                    raise self.fail(f"{where}: {op} is set both by a preset and here",
+                                    "distortion", index, op)
+                options[op] = self.operation(op, data[op], where, index, op)
+        if not any(op in options for op in OPERATIONS):
+            raise self.fail(f"{where} sets no distortion (give one or more of "
+                            f"{', '.join(OPERATIONS)}, or preset = \"MODEL:ID\")",
+                            "distortion", index)
+        for key, choices in DISTORT_OPTIONS.items():
+            if key in data:
+                if data[key] not in choices:
+                    raise self.fail(f"{key} in {where} must be one of {', '.join(choices)}, "
+                                    f"not {data[key]!r}", "distortion", index, key)
+                options[key] = data[key]
+        for key in DISTORT_NUMBERS:
+            if key in data:
+                value = data[key]
+                if isinstance(value, bool) or not isinstance(value, numbers.Real) or \
+                        not math.isfinite(value):
+                    raise self.fail(f"{key} in {where} must be a number, not {value!r}",
+                                    "distortion", index, key)
+                options[key] = float(value)
+        restrict = None
+        if "models" in data:
+            restrict = self.string_list(data["models"], "models", "distortion", index, where)
+            for model in restrict:
+                if model not in models:
+                    raise self.fail(f"models in {where}: no [[model]] is named {model!r}",
+                                    "distortion", index, "models")
+        return DistortionEntry(name, options, restrict, presets)
+
+
+def parse_manifest(text: str, path: str | Path = "manifest.toml") -> Manifest:
+    """Parse manifest text; relative paths resolve against ``path``'s folder."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message = str(exc)
+        match = re.search(r"\(at line (\d+), column \d+\)", message)
+        line = match.group(1) if match else "1"
+        message = re.sub(r"\s*\(at line \d+, column \d+\)", "", message)
+        raise ManifestError(f"{path}:{line}: not valid TOML: {message}") from None
+    parser = _Parser(path, text)
+    parser.unknown_keys(data, TOP_KEYS, "", 0, "the manifest")
+    scene_value = data.get("scene", "guo2016")
+    if not isinstance(scene_value, str) or not scene_value:
+        raise parser.fail(f"scene must be a preset name or a .toml path, not {scene_value!r}",
+                          "", 0, "scene")
+    scene: str | Path = scene_value
+    candidate = parser.resolve(scene_value)
+    if scene_value.endswith(".toml") or "/" in scene_value or candidate.exists():
+        if not candidate.is_file():
+            raise parser.fail(f"scene file {candidate} not found", "", 0, "scene")
+        scene = candidate
+    modes = parser.string_list(data.get("modes", list(MODES)), "modes", "", 0,
+                               "the manifest", MODES)
+    metrics = parser.string_list(data.get("metrics", list(METRICS)), "metrics", "", 0,
+                                 "the manifest", METRICS)
+    scene_overrides, encoder = parser.render(data.get("render"))
+
+    raw_models = data.get("model", [])
+    if not isinstance(raw_models, list):
+        raise parser.fail("model must be an array of tables: [[model]]", "", 0, "model")
+    if not raw_models:
+        raise ManifestError(f"{path}:1: the manifest has no [[model]]")
+    seen: set[str] = set()
+    models = [parser.model(entry, i, seen) for i, entry in enumerate(raw_models)]
+    by_name = {m.name: m for m in models}
+    raw_distortions = data.get("distortion", [])
+    if not isinstance(raw_distortions, list):
+        raise parser.fail("distortion must be an array of tables: [[distortion]]", "", 0,
+                          "distortion")
+    if not raw_distortions:
+        raise ManifestError(f"{path}:1: the manifest has no [[distortion]]")
+    seen = set()
+    distortions = [parser.distortion(entry, i, seen, by_name)
+                   for i, entry in enumerate(raw_distortions)]
+    return Manifest(path, scene, modes, metrics, scene_overrides, encoder, tuple(models),
+                    tuple(distortions))
+
+
+def load_manifest(path: str | Path) -> Manifest:
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ManifestError(f"{path}: manifest not found") from None
+    except IsADirectoryError:
+        raise ManifestError(f"{path}: is a folder, not a manifest") from None
+    except UnicodeDecodeError:
+        raise ManifestError(f"{path}: manifest is not UTF-8 text") from None
+    except OSError as exc:
+        raise ManifestError(f"{path}: cannot read manifest ({exc.strerror})") from None
+    return parse_manifest(text, path)

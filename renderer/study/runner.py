@@ -1,0 +1,329 @@
+"""Run a study's job graph on a local process pool or a Dask cluster, then tabulate scores.
+
+The driver owns the graph: it submits a job once its dependencies have finished, so the
+same loop drives both executors and a failed job blocks exactly its dependants. Workers
+are separate processes started with 'spawn' (local pool; Dask's default too), so every job
+creates its own GL context in a process that never inherited one through fork.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import uuid
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from ..atomic import check_writable_dir, write_text_atomic
+from ..errors import RendererError, UsageError
+from ..progress import Progress
+from .graph import STAGES, Job, Plan, build_plan, finalize, is_current
+from .manifest import load_manifest
+from .work import execute_job
+
+COLUMNS = ("model", "distortion", "mode", "psnr", "msssim", "dct", "reference", "distorted",
+           "frames", "status", "error")
+
+
+def default_workers() -> int:
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+class _LocalExecutor:
+    """A spawn-started process pool, created only when the first job needs running."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._pool: ProcessPoolExecutor | None = None
+
+    def submit(self, spec: dict[str, Any]) -> Any:
+        if self._pool is None:
+            import multiprocessing
+
+            self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                             mp_context=multiprocessing.get_context("spawn"))
+        return self._pool.submit(execute_job, spec)
+
+    def wait_any(self, futures: list[Any]) -> list[Any]:
+        done, _ = wait(futures, return_when=FIRST_COMPLETED)
+        return list(done)
+
+    def outcome(self, future: Future) -> dict[str, Any]:
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return future.result()
+        except BrokenProcessPool:
+            # A worker died (killed, crashed in a native library): every job in flight fails
+            # with it and the next submission starts a fresh pool.
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+            return {"ok": False, "error": "worker process died", "seconds": 0.0, "info": {}}
+        except Exception as exc:  # noqa: BLE001 - reported as this job's failure
+            return {"ok": False, "error": f"worker: {type(exc).__name__}: {exc}".strip(),
+                    "seconds": 0.0, "info": {}}
+
+    def close(self, cancel: bool = False) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=cancel)
+            self._pool = None
+
+
+class _DaskExecutor:
+    """Jobs as Dask futures on an existing cluster (shared filesystem assumed)."""
+
+    def __init__(self, address: str) -> None:
+        try:
+            from distributed import Client
+        except ImportError as exc:
+            raise RendererError(f"--scheduler {address}: dask.distributed is not installed "
+                                f"({exc})") from None
+        try:
+            self.client = Client(address, timeout="20s", set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise RendererError(f"{address}: cannot reach the Dask scheduler "
+                                f"({' '.join(str(exc).split()) or type(exc).__name__})") \
+                from None
+        self._run = uuid.uuid4().hex[:8]
+
+    def submit(self, spec: dict[str, Any]) -> Any:
+        # pure=False and a unique key: a rerun must run again, not reuse a cached result.
+        return self.client.submit(execute_job, spec, key=f"{spec['id']}-{self._run}",
+                                  pure=False, retries=0)
+
+    def wait_any(self, futures: list[Any]) -> list[Any]:
+        from distributed import wait as dask_wait
+
+        done, _ = dask_wait(futures, return_when="FIRST_COMPLETED")
+        return list(done)
+
+    @staticmethod
+    def outcome(future: Any) -> dict[str, Any]:
+        try:
+            return future.result()
+        except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: only this job fails
+            text = " ".join(str(exc).split())
+            return {"ok": False, "error": f"dask: {type(exc).__name__}: {text}",
+                    "seconds": 0.0, "info": {}}
+
+    def close(self, cancel: bool = False) -> None:
+        self.client.close()
+
+
+def _stage_counts(plan: Plan, state: dict[str, str]) -> str:
+    parts = []
+    for stage in STAGES:
+        ids = [j.id for j in plan.jobs.values() if j.stage == stage]
+        finished = sum(state[i] not in ("pending", "running") for i in ids)
+        parts.append(f"{stage} {finished}/{len(ids)}")
+    return " ".join(parts)
+
+
+def _dry_run(plan: Plan) -> list[dict[str, Any]]:
+    keys: dict[str, str] = {}
+    rows = []
+    for job in plan.jobs.values():
+        keys[job.id] = finalize(plan, job, keys, set(keys))
+        rows.append({"id": job.id, "stage": job.stage,
+                     "status": "up to date" if is_current(plan, job) else "to run",
+                     "outputs": [plan.relative(p) for p in job.outputs], "error": None,
+                     "seconds": 0.0})
+    return rows
+
+
+def _execute(plan: Plan, executor: Any, bar: Progress,
+             on_event: Callable[[Job, dict[str, Any]], None] | None) -> dict[str, dict]:
+    jobs = plan.jobs
+    state = {jid: "pending" for jid in jobs}
+    record: dict[str, dict[str, Any]] = {}
+    keys: dict[str, str] = {}
+    succeeded: set[str] = set()
+    running: dict[Any, str] = {}
+
+    def finish(job: Job, status: str, error: str | None = None, seconds: float = 0.0,
+               info: dict[str, Any] | None = None) -> None:
+        state[job.id] = status
+        record[job.id] = {"id": job.id, "stage": job.stage, "status": status, "error": error,
+                          "seconds": round(seconds, 3), "key": job.spec.get("key"),
+                          "outputs": [plan.relative(p) for p in job.outputs],
+                          "warnings": (info or {}).get("warnings", [])}
+        if status in ("done", "skipped"):
+            succeeded.add(job.id)
+        bar.update(status=_stage_counts(plan, state))
+        if on_event is not None:
+            on_event(job, record[job.id])
+
+    def schedule() -> None:
+        changed = True
+        while changed:
+            changed = False
+            for job in jobs.values():
+                if state[job.id] != "pending":
+                    continue
+                upstream = job.deps + list(job.soft.values())
+                if any(state[d] in ("pending", "running") for d in upstream):
+                    continue
+                failed = [d for d in job.deps if d not in succeeded]
+                if not failed and job.soft and not any(j in succeeded
+                                                       for j in job.soft.values()):
+                    failed = list(job.soft.values())
+                if failed:
+                    finish(job, "blocked", f"blocked by {failed[0]}")
+                    changed = True
+                    continue
+                keys[job.id] = finalize(plan, job, keys, succeeded)
+                if is_current(plan, job):
+                    finish(job, "skipped")
+                    changed = True
+                    continue
+                state[job.id] = "running"
+                running[executor.submit(job.spec)] = job.id
+
+    schedule()
+    while running:
+        for future in executor.wait_any(list(running)):
+            job = jobs[running.pop(future)]
+            result = executor.outcome(future)
+            if result["ok"]:
+                finish(job, "done", seconds=result["seconds"], info=result["info"])
+            else:
+                finish(job, "failed", result["error"], result["seconds"])
+        schedule()
+    return record
+
+
+def _metric_value(entry: dict[str, Any], name: str) -> float | None:
+    value = entry.get("metrics", {}).get(name)
+    if isinstance(value, dict):
+        value = value.get("mean")
+    return float(value) if isinstance(value, (int, float)) else None
+
+
+def _rows(plan: Plan, record: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for model in plan.manifest.models:
+        for dist in plan.manifest.distortions_for(model.name):
+            for mode in plan.manifest.modes:
+                ref_id = f"render/{model.name}/{mode}/reference"
+                dist_id = f"render/{model.name}/{mode}/{dist.name}"
+                score_id = f"score/{model.name}/{mode}"
+                row: dict[str, Any] = {
+                    "model": model.name, "distortion": dist.name, "mode": mode,
+                    "psnr": None, "msssim": None, "dct": None,
+                    "reference": plan.relative(plan.jobs[ref_id].spec["clip"]),
+                    "distorted": plan.relative(plan.jobs[dist_id].spec["clip"]),
+                    "frames": None, "status": "ok", "error": None}
+                chain = [f"distort/{model.name}/{dist.name}", ref_id, dist_id, score_id]
+                states = [record.get(j, {}) for j in chain]
+                problem = next((r for r in states if r.get("status") == "failed"), None) \
+                    or next((r for r in states if r.get("status") == "blocked"), None)
+                if problem is not None:
+                    row["status"] = problem["status"]
+                    row["error"] = f"{problem['id']}: {problem['error']}"
+                else:
+                    entry = _score_entry(plan, score_id, dist.name)
+                    if entry is None:
+                        row["status"] = "failed"
+                        row["error"] = f"{score_id}: no score for {dist.name}"
+                    else:
+                        for metric in plan.manifest.metrics:
+                            row[metric] = _metric_value(entry, metric)
+                        row["frames"] = entry.get("frames")
+                rows.append(row)
+    return rows
+
+
+def _score_entry(plan: Plan, score_id: str, distortion: str) -> dict[str, Any] | None:
+    path = Path(plan.jobs[score_id].spec["out"])
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    names = list(document.get("distortions", {}))
+    results = document.get("scores", {}).get("results", [])
+    if distortion not in names or len(results) != len(names):
+        return None
+    return results[names.index(distortion)]
+
+
+def _write_results(plan: Plan, rows: list[dict[str, Any]]) -> tuple[Path, Path]:
+    csv_path = plan.out_dir / "results.csv"
+    json_path = plan.out_dir / "results.json"
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if row[k] is None else repr(row[k])
+                             if isinstance(row[k], float) else row[k]) for k in COLUMNS})
+    write_text_atomic(csv_path, buffer.getvalue())
+    document = {"tool": "run-study", "version": __version__,
+                "manifest": str(plan.manifest.path), "metrics": list(plan.manifest.metrics),
+                "modes": list(plan.manifest.modes), "rows": rows}
+    write_text_atomic(json_path, json.dumps(document, indent=2) + "\n")
+    return csv_path, json_path
+
+
+def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str | None = None,
+              workers: int | None = None, dry_run: bool = False,
+              progress: bool | None = None,
+              on_event: Callable[[Job, dict[str, Any]], None] | None = None,
+              ) -> dict[str, Any]:
+    """Run (or with ``dry_run`` list) every job of the study in ``manifest_path``.
+
+    Returns ``{"jobs": [...], "counts": {...}, "rows": [...], "ok": bool, ...}``; job
+    statuses are done, skipped (up to date), failed or blocked (a dependency failed); in a
+    dry run, "to run" or "up to date". ``progress``: None draws a bar when stderr is a
+    terminal. Raises ManifestError (a UsageError naming the manifest line) for a bad
+    manifest; failed jobs do not raise, they are reported in the result.
+    """
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise UsageError(f"--workers {workers}: expected a positive integer")
+    if workers is not None and scheduler is not None:
+        raise UsageError("--workers applies to the local pool; a Dask cluster has its own "
+                         "workers")
+    manifest = load_manifest(manifest_path)
+    plan = build_plan(manifest, Path(out_dir))
+    summary: dict[str, Any] = {"manifest": str(manifest.path), "out_dir": str(plan.out_dir),
+                               "dry_run": dry_run,
+                               "executor": scheduler or f"local:{workers or default_workers()}"}
+    if dry_run:
+        jobs = _dry_run(plan)
+        counts = {s: sum(j["status"] == s for j in jobs) for s in ("to run", "up to date")}
+        return {**summary, "jobs": jobs, "counts": counts, "rows": [], "ok": True}
+
+    if plan.out_dir.exists() and not plan.out_dir.is_dir():
+        raise RendererError(f"{plan.out_dir}: output exists and is not a folder")
+    check_writable_dir(plan.out_dir)
+    plan.out_dir.mkdir(parents=True, exist_ok=True)
+    executor: Any = _DaskExecutor(scheduler) if scheduler else \
+        _LocalExecutor(workers or default_workers())
+    cancelled = True
+    try:
+        with Progress(len(plan.jobs), "study", enabled=progress) as bar:
+            record = _execute(plan, executor, bar, on_event)
+        cancelled = False
+    finally:
+        executor.close(cancel=cancelled)
+    jobs = [record[jid] for jid in plan.jobs]
+    counts = {s: sum(j["status"] == s for j in jobs)
+              for s in ("done", "skipped", "failed", "blocked")}
+    rows = _rows(plan, record)
+    csv_path, json_path = _write_results(plan, rows)
+    return {**summary, "jobs": jobs, "counts": counts, "rows": rows,
+            "results": {"csv": str(csv_path), "json": str(json_path)},
+            "ok": counts["failed"] == 0 and counts["blocked"] == 0}
+
+
+def format_summary(result: dict[str, Any]) -> str:
+    counts = result["counts"]
+    return f"{len(result['jobs'])} jobs: " + ", ".join(f"{v} {k}" for k, v in counts.items())

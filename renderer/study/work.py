@@ -1,0 +1,105 @@
+"""The job functions that run in worker processes (local pool or Dask workers).
+
+A job spec is plain data (paths as strings, a Scene dataclass) so that it pickles to any
+worker. ``execute_job`` never raises: it returns ``{"ok": False, "error": "<one line>"}``
+so that one bad job cannot take its executor down, and it records success in the job's
+ledger entry only after every output is in place. The ledger entry is removed before the
+job starts, so an output replaced by an interrupted run is never mistaken for the old one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from ..atomic import write_text_atomic
+from ..errors import RendererError
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, RendererError):
+        return text
+    return f"{type(exc).__name__}: {text}"
+
+
+def execute_job(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one job of the study; return {"ok", "error", "seconds", "info"}."""
+    start = time.perf_counter()
+    ledger = Path(spec["ledger"])
+    try:
+        ledger.unlink(missing_ok=True)
+        stage = spec["stage"]
+        if stage == "distort":
+            info = _distort(spec)
+        elif stage == "render":
+            info = _render(spec)
+        elif stage == "score":
+            info = _score(spec)
+        else:
+            raise RendererError(f"unknown job stage {stage!r}")
+        seconds = time.perf_counter() - start
+        from .. import __version__
+
+        entry = {"id": spec["id"], "key": spec["key"], "outputs": spec["outputs"],
+                 "seconds": round(seconds, 3), "version": __version__,
+                 "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                 "host": os.uname().nodename, "pid": os.getpid()}
+        write_text_atomic(ledger, json.dumps(entry, indent=2) + "\n")
+        return {"ok": True, "error": None, "seconds": seconds, "info": info}
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # noqa: BLE001 - reported as the job's one-line error
+        if os.environ.get("RENDERER_DEBUG"):
+            import traceback
+
+            traceback.print_exc()
+        return {"ok": False, "error": _one_line(exc), "seconds": time.perf_counter() - start,
+                "info": {}}
+
+
+def _distort(spec: dict[str, Any]) -> dict[str, Any]:
+    from ..distort import distort
+
+    record = distort(spec["model"], spec["out_dir"], texture=spec.get("texture"),
+                     allow_missing_textures=spec.get("allow_missing_textures", False),
+                     **spec["options"])
+    return {"warnings": record.get("warnings", []), "vertices": record["output"]["vertices"],
+            "faces": record["output"]["faces"]}
+
+
+def _render(spec: dict[str, Any]) -> dict[str, Any]:
+    from ..turntable import render_turntables
+
+    encoder = spec["encoder"]
+    sidecars = render_turntables(
+        spec["model"], (spec["mode"],), spec["clip"], spec["scene"],
+        codec=encoder.get("codec", "h264"), crf=encoder.get("crf", 18),
+        preset=encoder.get("preset", "medium"), backend=encoder.get("backend", "auto"),
+        camera_from=spec.get("camera_from"), texture=spec.get("texture"),
+        allow_missing_textures=spec.get("allow_missing_textures", False), progress=False,
+        **spec.get("overrides", {}))
+    info = sidecars[0]
+    return {"warnings": info.get("warnings", []), "frames": info["frames"]}
+
+
+def _score(spec: dict[str, Any]) -> dict[str, Any]:
+    from ..metrics import score_clips
+
+    names = [name for name, _ in spec["distorted"]]
+    clips = [clip for _, clip in spec["distorted"]]
+    warnings: list[str] = []
+    scores = score_clips(spec["reference"], clips, metrics=tuple(spec["metrics"]),
+                         progress=False, warn=warnings.append)
+    results = scores.get("results", [])
+    if len(results) != len(clips):
+        raise RendererError(f"{spec['reference']}: scoring returned {len(results)} results "
+                            f"for {len(clips)} clips")
+    document = {"tool": "run-study", "key": spec["key"], "reference": spec["reference"],
+                "distortions": dict(zip(names, clips, strict=True)),
+                "metrics": list(spec["metrics"]), "scores": scores}
+    write_text_atomic(spec["out"], json.dumps(document, indent=1) + "\n")
+    return {"scored": names, "warnings": warnings}
