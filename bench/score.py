@@ -1,0 +1,159 @@
+"""Benchmark score_clips against ffmpeg's own metric filters on 1920x1080 H.264 pairs.
+
+    /tmp/venv/bin/python bench/score.py [--frames 450] [--repeats 3] [--workdir DIR]
+
+Makes (once, cached in --workdir) a reference clip from ffmpeg's testsrc2 pattern, encoded
+with libx264 CRF 18, and two distorted versions: "noise" (temporal noise sigma 12, CRF 23,
+a heavy-to-decode clip) and "crf35" (the reference re-encoded at CRF 35, light to decode).
+Then, for each pair, in the same run and interleaved so that machine noise hits all cases
+alike, it times (wall clock, median over --repeats):
+
+* ours, all three metrics (psnr, msssim, dct) on Y;
+* ours, PSNR only;
+* ffmpeg: the psnr and ssim filters in one graph (the peer of the issue's targets);
+* ffmpeg: libvmaf's float_ms_ssim (one repeat; libvmaf also runs its default VMAF model,
+  which the filter cannot switch off, so this is a generous peer).
+
+Each case runs in its own subprocess; its peak RSS is read from the child's ru_maxrss (the
+Python process) and RUSAGE_CHILDREN (the largest ffmpeg it started). Peak RSS is measured for
+a 150-frame and a --frames (450) pair to show that memory does not grow with clip length.
+Targets (issue 3): all metrics >= 0.4x and PSNR >= 0.8x the frames/s of ffmpeg psnr+ssim;
+peak RSS < 500 MB and the same for both lengths.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import imageio_ffmpeg
+
+FFMPEG = imageio_ffmpeg.get_ffmpeg_exe()
+PY = sys.executable
+REPO = Path(__file__).resolve().parents[1]
+
+OURS = r"""
+import json, resource, sys, time
+sys.path.insert(0, {repo!r})
+from renderer.metrics import score_clips
+t0 = time.perf_counter()
+r = score_clips({ref!r}, {dist!r}, metrics={metrics!r}, progress=False)
+dt = time.perf_counter() - t0
+print(json.dumps({{"seconds": dt, "frames": r["results"][0]["frames"],
+    "self_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+    "child_kb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss,
+    "means": {{k: v["mean"] for k, v in r["results"][0]["metrics"].items()}}}}))
+"""
+
+PEER = r"""
+import json, resource, subprocess, sys, time
+t0 = time.perf_counter()
+subprocess.run({cmd!r}, check=True)
+dt = time.perf_counter() - t0
+print(json.dumps({{"seconds": dt, "self_kb": 0,
+    "child_kb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}}))
+"""
+
+
+def ffmpeg(*args: str) -> None:
+    subprocess.run([FFMPEG, "-hide_banner", "-v", "error", "-y", *args], check=True)
+
+
+def make_pair(work: Path, frames: int) -> dict[str, Path]:
+    ref = work / f"ref_{frames}.mp4"
+    out = {"ref": ref, "noise": work / f"noise_{frames}.mp4", "crf35": work / f"crf35_{frames}.mp4"}
+    if not ref.exists():
+        print(f"making {ref} ...", file=sys.stderr)
+        ffmpeg("-f", "lavfi", "-i", "testsrc2=size=1920x1080:rate=30", "-frames:v", str(frames),
+               "-c:v", "libx264", "-preset", "veryfast", "-crf", "18", "-pix_fmt", "yuv420p",
+               str(ref))
+    if not out["noise"].exists():
+        print(f"making {out['noise']} ...", file=sys.stderr)
+        ffmpeg("-i", str(ref), "-vf", "noise=alls=12:allf=t", "-c:v", "libx264", "-preset",
+               "veryfast", "-crf", "23", "-pix_fmt", "yuv420p", str(out["noise"]))
+    if not out["crf35"].exists():
+        print(f"making {out['crf35']} ...", file=sys.stderr)
+        ffmpeg("-i", str(ref), "-c:v", "libx264", "-preset", "veryfast", "-crf", "35",
+               "-pix_fmt", "yuv420p", str(out["crf35"]))
+    return out
+
+
+def run_case(kind: str, ref: Path, dist: Path) -> dict:
+    if kind == "all":
+        code = OURS.format(repo=str(REPO), ref=str(ref), dist=str(dist),
+                           metrics=["psnr", "msssim", "dct"])
+    elif kind == "psnr":
+        code = OURS.format(repo=str(REPO), ref=str(ref), dist=str(dist), metrics=["psnr"])
+    elif kind == "ffmpeg":
+        cmd = [FFMPEG, "-hide_banner", "-v", "error", "-i", str(dist), "-i", str(ref),
+               "-lavfi", "[1:v]split[r1][r2];[0:v][r1]psnr[d];[d][r2]ssim", "-f", "null", "-"]
+        code = PEER.format(cmd=cmd)
+    else:
+        cmd = [FFMPEG, "-hide_banner", "-v", "error", "-i", str(dist), "-i", str(ref),
+               "-lavfi", "[0:v][1:v]libvmaf=feature=name=float_ms_ssim:n_threads="
+               f"{os.cpu_count()}", "-f", "null", "-"]
+        code = PEER.format(cmd=cmd)
+    res = subprocess.run([PY, "-c", code], check=True, capture_output=True, text=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=450)
+    ap.add_argument("--short", type=int, default=150, help="frames of the second RSS case")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/score-bench"))
+    ap.add_argument("--pairs", default="noise,crf35")
+    ap.add_argument("--no-vmaf", action="store_true", help="skip the slow libvmaf peer")
+    args = ap.parse_args()
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    long_pair = make_pair(args.workdir, args.frames)
+    short_pair = make_pair(args.workdir, args.short)
+    n = args.frames
+    print(f"# score-clips bench: {n} frames 1920x1080 H.264, {os.cpu_count()} cores, "
+          f"load average at start {os.getloadavg()[0]:.2f}")
+    summary = {}
+    for pair in args.pairs.split(","):
+        ref, dist = long_pair["ref"], long_pair[pair]
+        times: dict[str, list[float]] = {"all": [], "psnr": [], "ffmpeg": []}
+        rss: dict[str, dict] = {}
+        for _ in range(args.repeats):
+            for kind in times:
+                r = run_case(kind, ref, dist)
+                times[kind].append(r["seconds"])
+                rss[kind] = r
+        if not args.no_vmaf:
+            times["vmaf"] = [run_case("vmaf", ref, dist)["seconds"]]
+        fps = {k: n / statistics.median(v) for k, v in times.items()}
+        short = run_case("all", short_pair["ref"], short_pair[pair])
+        print(f"\n## pair '{pair}' ({dist.name} vs {ref.name}); "
+              f"scores: {json.dumps(rss['all']['means'])}")
+        print(f"{'case':34} {'frames/s':>9} {'vs psnr+ssim':>13} {'vs ms_ssim':>11}  runs (s)")
+        names = {"all": "ours: psnr+msssim+dct", "psnr": "ours: psnr",
+                 "ffmpeg": "ffmpeg psnr+ssim filters", "vmaf": "libvmaf float_ms_ssim"}
+        for k, v in fps.items():
+            vs_vmaf = f"{v / fps['vmaf']:.2f}x" if "vmaf" in fps else "-"
+            runs = " ".join(f"{t:.1f}" for t in times[k])
+            print(f"{names[k]:34} {v:9.1f} {v / fps['ffmpeg']:12.2f}x {vs_vmaf:>11}  {runs}")
+        mb = 1024.0
+        print(f"peak RSS, ours all metrics: {args.short} frames: python "
+              f"{short['self_kb'] / mb:.0f} MB + largest ffmpeg {short['child_kb'] / mb:.0f} MB;"
+              f" {n} frames: python {rss['all']['self_kb'] / mb:.0f} MB + largest ffmpeg "
+              f"{rss['all']['child_kb'] / mb:.0f} MB  (2 decoders run: tree peak <= python + "
+              f"2 x ffmpeg = {(rss['all']['self_kb'] + 2 * rss['all']['child_kb']) / mb:.0f} MB)")
+        print(f"peak RSS, ffmpeg psnr+ssim (one process): {rss['ffmpeg']['child_kb'] / mb:.0f} MB")
+        summary[pair] = {"fps": fps, "ratio_all": fps["all"] / fps["ffmpeg"],
+                         "ratio_psnr": fps["psnr"] / fps["ffmpeg"]}
+    print("\ntargets: all >= 0.4x, psnr >= 0.8x of ffmpeg psnr+ssim")
+    for pair, s in summary.items():
+        print(f"  {pair}: all {s['ratio_all']:.2f}x {'OK' if s['ratio_all'] >= 0.4 else 'MISS'},"
+              f" psnr {s['ratio_psnr']:.2f}x {'OK' if s['ratio_psnr'] >= 0.8 else 'MISS'}")
+
+
+if __name__ == "__main__":
+    main()
