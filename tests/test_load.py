@@ -750,3 +750,21 @@ def test_obj_normals_from_file(tmp_path: Path) -> None:
     np.testing.assert_allclose(np.abs(mesh.normals[:, 2]), 1.0)
     (tmp_path / "p.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     assert load_model(tmp_path / "p.obj").meshes[0].normals is None
+
+
+def test_texture_pixel_formats_decode_to_rgba8(tmp_path: Path) -> None:
+    obj = write_quad_obj(tmp_path)
+    grey16 = np.array([[0, 65535], [32768, 257]], np.uint16)
+    Image.fromarray(grey16).save(tmp_path / "tex.png")  # 16-bit greyscale PNG
+    img = load_model(obj).materials[0].texture.image
+    np.testing.assert_array_equal(img[..., 0], [[0, 255], [128, 1]])
+    np.testing.assert_array_equal(img[..., 3], 255)
+    pal = Image.fromarray(np.array([[0, 1], [1, 0]], np.uint8), "P")
+    pal.putpalette([10, 20, 30, 200, 100, 50] + [0] * 762)
+    pal.save(tmp_path / "tex.png")
+    img = load_model(obj).materials[0].texture.image
+    np.testing.assert_array_equal(img[0, 0], [10, 20, 30, 255])
+    np.testing.assert_array_equal(img[0, 1], [200, 100, 50, 255])
+    Image.fromarray(np.array([[[9, 99]] * 2] * 2, np.uint8), "LA").save(tmp_path / "tex.png")
+    img = load_model(obj).materials[0].texture.image
+    np.testing.assert_array_equal(img[1, 1], [9, 9, 9, 99])
