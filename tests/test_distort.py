@@ -553,3 +553,12 @@ def test_bob_simplified_half_renders_close_to_reference(tmp_path):
     assert psnr > 35, psnr
     # And the render is not trivially identical: the geometry did change.
     assert np.mean(diff) > 0
+
+
+def test_public_api_renderer_distort_is_callable(tmp_path):
+    import renderer
+    import renderer.distort  # binds the subpackage as renderer.distort
+
+    record = renderer.distort(sphere_model(16, 8), tmp_path / "api", quantize=12)
+    assert record["operations"][0]["levels"] == 4096
+    assert (tmp_path / "api" / "sphere.obj").is_file()

@@ -17,6 +17,8 @@ import math
 import numbers
 import os
 import re
+import sys
+import types
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -328,3 +330,15 @@ def distort(
         (tmp / RECORD).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
         os.chmod(tmp, 0o755)
     return record
+
+
+class _CallableModule(types.ModuleType):
+    """Importing this subpackage binds ``renderer.distort`` to the module itself, hiding the
+    lazily exported function of the same name; a callable module keeps the documented
+    ``renderer.distort(...)`` call working either way."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
+        return distort(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
