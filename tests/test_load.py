@@ -768,3 +768,14 @@ def test_texture_pixel_formats_decode_to_rgba8(tmp_path: Path) -> None:
     Image.fromarray(np.array([[[9, 99]] * 2] * 2, np.uint8), "LA").save(tmp_path / "tex.png")
     img = load_model(obj).materials[0].texture.image
     np.testing.assert_array_equal(img[1, 1], [9, 9, 9, 99])
+
+
+def test_obj_texture_without_uvs_renders_kd(tmp_path: Path) -> None:
+    write_png(tmp_path / "t.png", QUAD_IMAGE)
+    (tmp_path / "m.mtl").write_text("newmtl a\nmap_Kd t.png\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n")
+    model = load_model(tmp_path / "m.obj")
+    mat = model.materials[0]
+    assert mat.texture is None and model.meshes[0].uvs is None
+    np.testing.assert_allclose(mat.base_color[:3], 0.8)
+    assert any("no texture coordinates" in w for w in model.warnings)

@@ -233,11 +233,16 @@ def load_obj(
 
     for mesh in meshes:
         mat = materials[mesh.material]
-        if (mat.texture is not None or mat.texture_missing) and mesh.uvs is None:
+        if mat.texture is not None and mesh.uvs is None and override is None:
             warnings.append(
                 f"{path}: material {mat.name!r} has a texture but its faces have no "
-                "texture coordinates; rendering its base colour only"
+                "texture coordinates; rendering its Kd only"
             )
+            # One batch per material in OBJ, so dropping the texture affects only this mesh.
+            mat.texture = None
+            mm = defined.get(mat.name)
+            if mm is None or mm.kd is None:
+                mat.base_color[:3] = DEFAULT_KD
     if override is None and not defined and all(m.uvs is not None for m in meshes):
         warnings.append(
             f"{path}: has texture coordinates but no material library; "
