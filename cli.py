@@ -218,12 +218,13 @@ def main_distort(argv: Sequence[str] | None = None) -> int:
                         help="positions on a grid of 2^BITS levels over the largest side (4-24)")
     parser.add_argument("--simplify", metavar="FRACTION",
                         help="remove this fraction of the vertices (quadric edge collapse)")
-    parser.add_argument("--simplify-method", default="texture", choices=("texture", "plain"),
+    parser.add_argument("--simplify-method", default="texture", metavar="texture|plain",
                         help="texture-aware quadric (default) or plain quadric (drops UVs)")
     parser.add_argument("--smooth", metavar="ITERATIONS", help="Laplacian smoothing iterations")
-    parser.add_argument("--smooth-method", default="laplacian", choices=("laplacian", "taubin"),
+    parser.add_argument("--smooth-method", default="laplacian", metavar="laplacian|taubin",
                         help="lambda only (default) or Taubin's lambda|mu pairs")
-    parser.add_argument("--smooth-weights", default="uniform", choices=("uniform", "cotangent"))
+    parser.add_argument("--smooth-weights", default="uniform", metavar="uniform|cotangent",
+                        help="neighbour weights (default uniform)")
     parser.add_argument("--smooth-lambda", metavar="L", default="0.5",
                         help="step factor lambda (default 0.5)")
     parser.add_argument("--smooth-mu", metavar="MU", default=None,
@@ -232,7 +233,7 @@ def main_distort(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--subsample", metavar="FRACTION",
                         help="resize textures to round(size * FRACTION) per side")
     parser.add_argument("--subsample-filter", default="bilinear",
-                        choices=("bilinear", "bilinear-point"),
+                        metavar="bilinear|bilinear-point",
                         help="Pillow's antialiased bilinear (default) or 4-tap point bilinear")
     parser.add_argument("--preset", action="append", metavar="MODEL:ID",
                         help="a Table II distortion, e.g. squirrel:Q3 (repeat for compounds)")

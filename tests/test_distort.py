@@ -450,6 +450,8 @@ def obj_file(tmp_path: Path) -> Path:
     (["--preset", "cow:Q1"], "unknown model"),
     (["--preset", "squirrel:Q1", "--quantize", "9"], "already given"),
     (["--smooth", "2", "--smooth-method", "taubin", "--smooth-mu", "-0.1"], "mu < -lambda"),
+    (["--smooth", "2", "--smooth-weights", "random"], "choose from uniform, cotangent"),
+    (["--subsample", "0.5", "--subsample-filter", "cubic"], "choose from bilinear"),
 ])
 def test_bad_parameters_are_one_line_usage_errors(obj_file, tmp_path, capsys, args, needle):
     code, err = run_cli([obj_file, "-o", tmp_path / "out", *args], capsys)
