@@ -564,3 +564,28 @@ def test_public_api_renderer_distort_is_callable(tmp_path):
     record = renderer.distort(sphere_model(16, 8), tmp_path / "api", quantize=12)
     assert record["operations"][0]["levels"] == 4096
     assert (tmp_path / "api" / "sphere.obj").is_file()
+
+
+def test_glb_output_reads_in_trimesh(tmp_path):
+    import trimesh
+
+    model = replace(sphere_model(24, 12), source=Path("ball.glb"))
+    distort(model, tmp_path / "g", subsample=0.5)
+    scene = trimesh.load(tmp_path / "g" / "ball.glb")
+    sizes = sorted(g.visual.material.baseColorTexture.size for g in scene.geometry.values())
+    assert sizes == [(32, 24), (40, 28)]
+    assert sum(len(g.faces) for g in scene.geometry.values()) == model.face_count
+
+
+def test_uv_transform_is_baked_into_written_uvs(tmp_path):
+    model = sphere_model(16, 8, materials=1)
+    shift = np.array([[2.0, 0, 0.25], [0, 1.0, -0.5], [0, 0, 1]], np.float32)
+    model.materials[0].uv_transform = shift
+    distort(model, tmp_path / "t")
+    back = load(tmp_path / "t" / "sphere.obj")
+    np.testing.assert_allclose(back.materials[0].uv_transform, np.eye(3), atol=1e-7)
+    a, b = model.meshes[0], back.meshes[0]
+    corners_a = a.uvs[a.faces.astype(int)].astype(np.float64)
+    corners_b = b.uvs[b.faces.astype(int)].astype(np.float64)
+    expected = np.stack([2 * corners_a[..., 0] + 0.25, corners_a[..., 1] - 0.5], axis=-1)
+    np.testing.assert_allclose(corners_b, expected, atol=1e-6)
