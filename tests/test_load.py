@@ -779,3 +779,16 @@ def test_obj_texture_without_uvs_renders_kd(tmp_path: Path) -> None:
     assert mat.texture is None and model.meshes[0].uvs is None
     np.testing.assert_allclose(mat.base_color[:3], 0.8)
     assert any("no texture coordinates" in w for w in model.warnings)
+
+
+def test_obj_relative_indices_count_from_the_last_vertex_read(tmp_path: Path) -> None:
+    (tmp_path / "r.obj").write_text(
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf -3/-3 -2/-2 -1/-1\n"
+        "v 5 0 0\nv 6 0 0\nv 5 1 0\nvt 0.5 0.5\nvt 1 1\nvt 0.5 1\nf -3/-3 -2/-2 -1/-1\n"
+    )
+    (mesh,) = load_model(tmp_path / "r.obj").meshes
+    tris = mesh.positions[mesh.faces]
+    xs = sorted(float(t[:, 0].min()) for t in tris)
+    assert xs == [0.0, 5.0]  # the first face uses the first three vertices, not the last
+    second = int(np.argmax(tris[:, :, 0].min(axis=1)))
+    np.testing.assert_allclose(mesh.uvs[mesh.faces[second]], [[0.5, 0.5], [1, 1], [0.5, 1]])

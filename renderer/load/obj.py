@@ -72,6 +72,36 @@ def _directives(text: str) -> list[tuple[int, int, str, str]]:
     return out
 
 
+_RELATIVE_FACE = re.compile(r"^[ \t]*f[ \t][^\n]*(?:^|[\s/])-\d", re.M)
+
+
+def _absolute_indices(text: str) -> str:
+    """Rewrite relative (negative) face indices as absolute ones.
+
+    trimesh leaves a negative index to numpy, which counts from the end of the whole file;
+    OBJ counts from the last vertex read so far. Only files that use relative indices pay
+    for this line-by-line pass.
+    """
+    counts = {"v": 0, "vt": 0, "vn": 0}
+    out = []
+    for line in text.split("\n"):
+        head = line.lstrip()[:3]
+        key = head.split(" ", 1)[0].split("\t", 1)[0]
+        if key in counts:
+            counts[key] += 1
+        elif key == "f" and "-" in line:
+            refs = []
+            for ref in line.split()[1:]:
+                parts = ref.split("/")
+                for k, (part, kind) in enumerate(zip(parts, ("v", "vt", "vn"), strict=False)):
+                    if part.startswith("-"):
+                        parts[k] = str(counts[kind] + 1 + int(part))
+                refs.append("/".join(parts))
+            line = "f " + " ".join(refs)
+        out.append(line)
+    return "\n".join(out)
+
+
 def _decode(raw: bytes, path: Path) -> str:
     if b"\x00" in raw[:65536]:
         raise RendererError(f"{path}: not a text OBJ file (binary data)")
@@ -197,6 +227,9 @@ def load_obj(
         pos = end
     pieces.append(text[pos:])
     tm_text = "".join(pieces)
+    # Cheap substring tests first: a line-anchored regex over a large file is slow.
+    if ("f -" in tm_text or "/-" in tm_text) and _RELATIVE_FACE.search(tm_text):
+        tm_text = _absolute_indices(tm_text)
     synthetic = "".join(f"newmtl m{i}\n" for i in range(len(names))).encode()
     geoms = _trimesh_geometry(tm_text, synthetic, path)
 
