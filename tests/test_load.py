@@ -792,3 +792,22 @@ def test_obj_relative_indices_count_from_the_last_vertex_read(tmp_path: Path) ->
     assert xs == [0.0, 5.0]  # the first face uses the first three vertices, not the last
     second = int(np.argmax(tris[:, :, 0].min(axis=1)))
     np.testing.assert_allclose(mesh.uvs[mesh.faces[second]], [[0.5, 0.5], [1, 1], [0.5, 1]])
+
+
+@needs_shared
+def test_shared_avocado_gltf_and_obj_agree() -> None:
+    """kaolin exported one avocado as both glTF and OBJ: with the glTF node rotation applied
+    and its UVs converted to v-up, every OBJ corner has a glTF twin at the same position with
+    the same UV, an end-to-end check of the v' = 1 - v conversion on real data."""
+    from scipy.spatial import cKDTree
+
+    obj = load_model(ASSETS / "avocado_kaolin/avocado.obj").meshes[0]
+    gl = load_model(ASSETS / "avocado_kaolin/avocado.gltf").meshes[0]
+    tree = cKDTree(gl.positions)
+    dist, _ = tree.query(obj.positions)
+    assert dist.max() < 1e-5
+    # Seam vertices have several twins at one position: accept a match among them.
+    twins = tree.query_ball_point(obj.positions, r=1e-5)
+    best = np.array([np.abs(gl.uvs[t] - uv).max(axis=1).min()
+                     for t, uv in zip(twins, obj.uvs, strict=True)])
+    assert np.mean(best < 1e-4) > 0.99, np.mean(best < 1e-4)
