@@ -294,6 +294,59 @@ def main_distort(argv: Sequence[str] | None = None) -> int:
 
 
 def main_study(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="run-study")
+    parser = argparse.ArgumentParser(
+        prog="run-study",
+        description="Run a study: distort every model, render every reference and distorted "
+        "clip per mode, score them, and write OUTDIR/results.csv and results.json. Finished "
+        "jobs are kept: a rerun only redoes what changed.")
+    parser.add_argument("manifest", metavar="MANIFEST.toml", help="the study manifest")
+    parser.add_argument("-o", "--output", metavar="OUTDIR", required=True,
+                        help="study folder (created; reused by reruns)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                        help="run the jobs on this Dask scheduler instead of locally")
+    parser.add_argument("--workers", metavar="N",
+                        help="local worker processes (default: one per core)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="list the jobs and whether they are up to date, run nothing")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress bar and no per-job lines")
     args = parser.parse_args(argv)
-    raise SystemExit(_run(parser.prog, lambda: 0))
+
+    def body() -> int:
+        from renderer.study import format_summary, run_study
+
+        workers = None
+        if args.workers is not None:
+            try:
+                workers = int(args.workers)
+            except ValueError:
+                raise UsageError(f"--workers {args.workers}: expected an integer") from None
+
+        def report(job: object, entry: dict) -> None:
+            if entry["status"] == "failed":
+                # Shown as it happens, so a long run does not hide a failure until the end.
+                sys.stderr.write(f"\r{parser.prog}: {entry['id']} failed: {entry['error']}\n")
+
+        result = run_study(args.manifest, args.output, scheduler=args.scheduler,
+                           workers=workers, dry_run=args.dry_run,
+                           progress=False if args.quiet else None,
+                           on_event=None if args.quiet else report)
+        if args.dry_run:
+            for job in result["jobs"]:
+                print(f"{job['status']:<10}  {job['id']:<40}  {' '.join(job['outputs'])}")
+            print(f"{len(result['jobs'])} jobs: {result['counts']['to run']} to run, "
+                  f"{result['counts']['up to date']} up to date")
+            return 0
+        if not args.quiet:
+            for job in result["jobs"]:
+                for warning in job.get("warnings", []):
+                    print(f"{parser.prog}: warning: {job['id']}: {warning}", file=sys.stderr)
+        problems = [j for j in result["jobs"] if j["status"] in ("failed", "blocked")]
+        for job in problems:
+            print(f"{parser.prog}: {job['status']}: {job['id']}: {job['error']}",
+                  file=sys.stderr)
+        print(f"{parser.prog}: {format_summary(result)}; results in "
+              f"{result['results']['csv']}", file=sys.stderr)
+        return 0 if result["ok"] else 1
+
+    raise SystemExit(_run(parser.prog, body))

@@ -26,6 +26,8 @@ from .graph import STAGES, Job, Plan, build_plan, finalize, is_current
 from .manifest import load_manifest
 from .work import execute_job
 
+# How long to wait for a Dask scheduler to answer before giving up.
+CONNECT_TIMEOUT = "20s"
 COLUMNS = ("model", "distortion", "mode", "psnr", "msssim", "dct", "reference", "distorted",
            "frames", "status", "error")
 
@@ -88,7 +90,7 @@ class _DaskExecutor:
             raise RendererError(f"--scheduler {address}: dask.distributed is not installed "
                                 f"({exc})") from None
         try:
-            self.client = Client(address, timeout="20s", set_as_default=False)
+            self.client = Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
             raise RendererError(f"{address}: cannot reach the Dask scheduler "
                                 f"({' '.join(str(exc).split()) or type(exc).__name__})") \
@@ -103,7 +105,10 @@ class _DaskExecutor:
     def wait_any(self, futures: list[Any]) -> list[Any]:
         from distributed import wait as dask_wait
 
-        done, _ = dask_wait(futures, return_when="FIRST_COMPLETED")
+        # The client is not made the process default (a caller may have its own), so
+        # make it current just for the wait.
+        with self.client.as_current():
+            done, _ = dask_wait(futures, return_when="FIRST_COMPLETED")
         return list(done)
 
     @staticmethod

@@ -1,0 +1,390 @@
+"""Study runner: manifests, the job graph and its keys, local and Dask runs, resuming."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from renderer.study import ManifestError, load_manifest, parse_manifest, run_study
+from renderer.study.graph import build_plan, finalize
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+REPO = Path(__file__).resolve().parents[1]
+# 288x162 keeps 16:9 and the 161-pixel minimum side of five-scale MS-SSIM; 2 frames a clip.
+RENDER = "[render]\nwidth = 288\nheight = 162\nduration = 0.5\nfps = 4\nmsaa = 1\n"
+
+
+def write_sphere(folder: Path, name: str = "ball", textured: bool = True,
+                 rings: int = 10, segments: int = 16) -> Path:
+    """A UV sphere OBJ (seam column duplicated), with an MTL and a checker PNG if textured."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = []
+    if textured:
+        lines.append(f"mtllib {name}.mtl")
+    for i in range(rings + 1):
+        theta = np.pi * i / rings
+        for j in range(segments + 1):
+            phi = 2 * np.pi * j / segments
+            lines.append(f"v {np.sin(theta) * np.sin(phi):.6f} {np.cos(theta):.6f} "
+                         f"{np.sin(theta) * np.cos(phi):.6f}")
+            lines.append(f"vt {j / segments:.6f} {1 - i / rings:.6f}")
+    if textured:
+        lines.append("usemtl skin")
+    for i in range(rings):
+        for j in range(segments):
+            a = i * (segments + 1) + j + 1
+            b, c, d = a + segments + 1, a + segments + 2, a + 1
+            lines.append(f"f {a}/{a} {b}/{b} {c}/{c}")
+            lines.append(f"f {a}/{a} {c}/{c} {d}/{d}")
+    obj = folder / f"{name}.obj"
+    obj.write_text("\n".join(lines) + "\n")
+    if textured:
+        (folder / f"{name}.mtl").write_text(f"newmtl skin\nKd 1 1 1\nmap_Kd {name}.png\n")
+        y, x = np.mgrid[0:64, 0:128]
+        checker = ((x // 8 + y // 8) % 2).astype(np.uint8)
+        image = np.stack([60 + 180 * checker, 200 - 150 * checker, 40 + 90 * (x % 16 < 8)],
+                         axis=-1).astype(np.uint8)
+        Image.fromarray(image).save(folder / f"{name}.png")
+    return obj
+
+
+def write_manifest(folder: Path, body: str, name: str = "study.toml") -> Path:
+    path = folder / name
+    path.write_text(textwrap.dedent(body))
+    return path
+
+
+TINY = """\
+modes = ["shaded", "albedo"]
+metrics = ["psnr", "msssim", "dct"]
+{render}
+[[model]]
+name = "ball"
+path = "assets/ball.obj"
+
+[[distortion]]
+name = "Q"
+quantize = {bits}
+
+[[distortion]]
+name = "Q+J"
+quantize = 7
+jpeg = 20
+"""
+
+
+def yuv_luma_frames(clip: Path) -> list[np.ndarray]:
+    """The stored Y planes of a yuv420p clip, decoded independently of renderer.metrics."""
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(clip), pix_fmt="yuv420p", bits_per_pixel=12)
+    meta = next(reader)
+    w, h = meta["size"]
+    return [np.frombuffer(f, np.uint8)[: w * h].reshape(h, w).astype(np.float64)
+            for f in reader]
+
+
+def clip_psnr(reference: Path, distorted: Path) -> float:
+    values = []
+    for a, b in zip(yuv_luma_frames(reference), yuv_luma_frames(distorted), strict=True):
+        mse = np.mean((a - b) ** 2)
+        values.append(100.0 if mse == 0 else min(10 * np.log10(255.0 ** 2 / mse), 100.0))
+    return float(np.mean(values))
+
+
+@pytest.fixture(scope="module")
+def tiny_study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
+    root = tmp_path_factory.mktemp("study")
+    write_sphere(root / "assets")
+    manifest = write_manifest(root, TINY.format(render=RENDER, bits=6))
+    out = root / "out"
+    result = run_study(manifest, out, workers=2, progress=False)
+    return manifest, out, result
+
+
+# --- manifest --------------------------------------------------------------------------------
+
+BAD_MANIFESTS = [
+    # (body, line, words in the message)
+    ('[[model]]\nname = "a"\npath = "a.obj"\n\n[[distortion]]\nname = "Q1"\nquantize = 8\n\n'
+     '[[distortion]]\nname = "Q3"\nqantize = 8\n', 11,
+     ["unknown key 'qantize' in [[distortion]] 'Q3'"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "Q"\nquantize = 30\n', 6,
+     ["quantize = 30", "4 to 24"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "S"\nsimplify = 1.5\n', 6,
+     ["simplify", "between 0 and 1"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "J"\njpeg = 14\n'
+     'models = ["b"]\n', 7, ["no [[model]] is named 'b'"]),
+    ('modes = ["shaded", "wireframe"]\n[[model]]\nname = "a"\npath = "a.obj"\n'
+     '[[distortion]]\nname = "J"\njpeg = 14\n', 1, ["'wireframe'"]),
+    ('[render]\nwidth = 480\nhieght = 270\n[[model]]\nname = "a"\npath = "a.obj"\n'
+     '[[distortion]]\nname = "J"\njpeg = 14\n', 3, ["unknown key 'hieght' in [render]"]),
+    ('[[model]]\nname = "a"\n\n[[distortion]]\nname = "J"\njpeg = 14\n', 1,
+     ["[[model]] 'a' needs path"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\n[[model]]\nname = "a"\npath = "b.obj"\n'
+     '[[distortion]]\nname = "J"\njpeg = 14\n', 5, ["used twice"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\nup = "x"\n[[distortion]]\nname = "J"\n'
+     'jpeg = 14\n', 4, ["up in [[model]] 'a'", "'x'"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "P"\n'
+     'preset = "squirrel:Q9"\n', 6, ["squirrel:Q9", "unknown distortion ID"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "N"\n', 4,
+     ["sets no distortion"]),
+    ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "x"\njpeg = = 3\n', 6,
+     ["not valid TOML"]),
+    ('[[model]]\nname = "a/b"\npath = "a.obj"\n[[distortion]]\nname = "J"\njpeg = 3\n', 2,
+     ["name 'a/b'"]),
+]
+
+
+@pytest.mark.parametrize("body,line,words", BAD_MANIFESTS)
+def test_manifest_errors_name_the_line(tmp_path: Path, body: str, line: int,
+                                       words: list[str]) -> None:
+    path = write_manifest(tmp_path, body, "manifest.toml")
+    with pytest.raises(ManifestError) as info:
+        load_manifest(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}:{line}: "), message
+    assert "\n" not in message
+    for word in words:
+        assert word in message
+
+
+def test_manifest_scene_value_errors_name_the_render_table(tmp_path: Path) -> None:
+    (tmp_path / "a.obj").write_text("v 0 0 0\n")
+    path = write_manifest(tmp_path, '# study\n\n[render]\nmsaa = 3\n[[model]]\nname = "a"\n'
+                          'path = "a.obj"\n[[distortion]]\nname = "J"\njpeg = 14\n')
+    with pytest.raises(ManifestError, match=r"study\.toml:3: .*msaa 3"):
+        build_plan(load_manifest(path), tmp_path / "out")
+
+
+def test_manifest_paths_presets_and_compounds(tmp_path: Path) -> None:
+    manifest = parse_manifest(textwrap.dedent("""\
+        scene = "guo2016"
+        [render.light]
+        slant = 22
+        [[model]]
+        name = "bob"
+        path = "models/bob.obj"
+        texture = "tex/bob.png"
+        [[distortion]]
+        name = "Q3"
+        preset = "squirrel:Q3"
+        [[distortion]]
+        name = "J2+Si1"
+        jpeg = 14
+        simplify = 0.5
+        models = ["bob"]
+        """), tmp_path / "sub" / "m.toml")
+    model = manifest.models[0]
+    assert model.path == tmp_path / "sub" / "models" / "bob.obj"
+    assert model.texture == tmp_path / "sub" / "tex" / "bob.png"
+    from renderer.distort.presets import preset
+
+    assert manifest.distortions[0].options == preset("squirrel:Q3")
+    assert manifest.distortions[1].options == {"jpeg": 14, "simplify": 0.5}
+    assert manifest.distortions[1].models == ("bob",)
+    assert manifest.scene_overrides == {"light_slant": 22}
+    assert manifest.modes == ("shaded", "albedo")
+
+
+# --- keys ------------------------------------------------------------------------------------
+
+def _keys(manifest: Path, out: Path) -> dict[str, str]:
+    plan = build_plan(load_manifest(manifest), out)
+    keys: dict[str, str] = {}
+    for job in plan.jobs.values():
+        keys[job.id] = finalize(plan, job, keys, set(keys))
+    return keys
+
+
+def test_keys_follow_inputs_and_dependencies(tmp_path: Path) -> None:
+    write_sphere(tmp_path / "assets")
+    manifest = write_manifest(tmp_path, TINY.format(render=RENDER, bits=6))
+    base = _keys(manifest, tmp_path / "out")
+    assert len(set(base.values())) == len(base)
+    # Moving the study folder keeps every key (paths are not hashed, contents are).
+    assert _keys(manifest, tmp_path / "elsewhere") == base
+
+    write_manifest(tmp_path, TINY.format(render=RENDER, bits=5))
+    changed = {j for j, k in _keys(manifest, tmp_path / "out").items() if base[j] != k}
+    assert changed == {"distort/ball/Q", "render/ball/shaded/Q", "render/ball/albedo/Q",
+                       "score/ball/shaded", "score/ball/albedo"}
+
+    write_manifest(tmp_path, TINY.format(render=RENDER.replace("fps = 4", "fps = 6"), bits=6))
+    changed = {j for j, k in _keys(manifest, tmp_path / "out").items() if base[j] != k}
+    assert changed == {j for j in base if not j.startswith("distort/")}
+
+    write_manifest(tmp_path, TINY.format(render=RENDER, bits=6))
+    image = np.asarray(Image.open(tmp_path / "assets" / "ball.png")).copy()
+    image[0, 0] ^= 1  # one texel: every job of the model changes
+    Image.fromarray(image).save(tmp_path / "assets" / "ball.png")
+    changed = {j for j, k in _keys(manifest, tmp_path / "out").items() if base[j] != k}
+    assert changed == set(base)
+
+
+def test_dry_run_lists_jobs_and_writes_nothing(tmp_path: Path, capsys) -> None:
+    write_sphere(tmp_path / "assets")
+    manifest = write_manifest(tmp_path, TINY.format(render=RENDER, bits=6))
+    from cli import main_study
+
+    with pytest.raises(SystemExit) as code:
+        main_study([str(manifest), "-o", str(tmp_path / "out"), "--dry-run"])
+    assert code.value.code == 0
+    assert not (tmp_path / "out").exists()
+    lines = capsys.readouterr().out.splitlines()
+    ids = [line.split()[2] for line in lines[:-1]]
+    assert ids == ["distort/ball/Q", "distort/ball/Q+J",
+                   "render/ball/shaded/reference", "render/ball/albedo/reference",
+                   "render/ball/shaded/Q", "render/ball/shaded/Q+J",
+                   "render/ball/albedo/Q", "render/ball/albedo/Q+J",
+                   "score/ball/shaded", "score/ball/albedo"]
+    assert all(line.startswith("to run") for line in lines[:-1])
+    assert lines[-1] == "10 jobs: 10 to run, 0 up to date"
+
+
+# --- running ---------------------------------------------------------------------------------
+
+def test_local_study_results(tiny_study: tuple[Path, Path, dict]) -> None:
+    _, out, result = tiny_study
+    assert result["ok"], [j for j in result["jobs"] if j["status"] != "done"]
+    assert result["counts"] == {"done": 10, "skipped": 0, "failed": 0, "blocked": 0}
+    rows = result["rows"]
+    assert [(r["distortion"], r["mode"]) for r in rows] == [
+        ("Q", "shaded"), ("Q", "albedo"), ("Q+J", "shaded"), ("Q+J", "albedo")]
+    for row in rows:
+        reference, distorted = out / row["reference"], out / row["distorted"]
+        assert row["status"] == "ok" and row["frames"] == 2
+        # The table pairs the right clips: PSNR recomputed here from the decoded Y planes.
+        assert row["psnr"] == pytest.approx(clip_psnr(reference, distorted), abs=1e-9)
+        assert 20 < row["psnr"] < 100
+        assert 0 < row["msssim"] < 1 and row["dct"] > 0
+        # The distorted clip reuses the reference's framing.
+        ref_side = json.loads(reference.with_suffix(".json").read_text())
+        dist_side = json.loads(distorted.with_suffix(".json").read_text())
+        assert dist_side["camera"] == ref_side["camera"]
+        assert dist_side["mode"] == row["mode"] and dist_side["frames"] == 2
+    # Quantising harder than the compound's 7 bits plus JPEG still differs measurably.
+    by = {(r["distortion"], r["mode"]): r for r in rows}
+    assert by[("Q", "albedo")]["psnr"] != by[("Q+J", "albedo")]["psnr"]
+    record = json.loads((out / "models" / "ball" / "Q+J" / "distortion.json").read_text())
+    assert [op["op"] for op in record["operations"]] == ["quantize", "jpeg"]
+    csv_lines = (out / "results.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("model,distortion,mode,psnr,msssim,dct,reference,distorted")
+    assert len(csv_lines) == 5
+    table = json.loads((out / "results.json").read_text())["rows"]
+    assert table == json.loads(json.dumps(rows))
+
+
+def test_rerun_skips_then_redoes_only_changed_jobs(tiny_study: tuple[Path, Path, dict],
+                                                   tmp_path: Path) -> None:
+    manifest, out, first = tiny_study
+    # Work on a copy: the study folder is relocatable, and the fixture stays untouched.
+    root = tmp_path / "copy"
+    shutil.copytree(manifest.parent, root, ignore=shutil.ignore_patterns("out"))
+    shutil.copytree(out, root / "out")
+    again = run_study(root / manifest.name, root / "out", workers=2, progress=False)
+    assert again["counts"] == {"done": 0, "skipped": 10, "failed": 0, "blocked": 0}
+    assert again["rows"] == first["rows"]
+
+    write_manifest(root, TINY.format(render=RENDER, bits=5))
+    changed = run_study(root / manifest.name, root / "out", workers=2, progress=False)
+    done = {j["id"] for j in changed["jobs"] if j["status"] == "done"}
+    assert done == {"distort/ball/Q", "render/ball/shaded/Q", "render/ball/albedo/Q",
+                    "score/ball/shaded", "score/ball/albedo"}
+    old = {(r["distortion"], r["mode"]): r for r in first["rows"]}
+    for row in changed["rows"]:
+        if row["distortion"] == "Q+J":
+            assert row["psnr"] == old[("Q+J", row["mode"])]["psnr"]
+        else:
+            # 5 bits is coarser than 6: further from the reference.
+            assert row["psnr"] < old[("Q", row["mode"])]["psnr"]
+
+
+def test_failing_jobs_do_not_stop_the_others(tmp_path: Path, capsys) -> None:
+    write_sphere(tmp_path / "assets", "ball")
+    write_sphere(tmp_path / "assets", "plain", textured=False)
+    manifest = write_manifest(tmp_path, """\
+        modes = ["albedo"]
+        metrics = ["psnr"]
+        [render]
+        width = 64
+        height = 36
+        duration = 0.5
+        fps = 4
+        msaa = 1
+        [[model]]
+        name = "ball"
+        path = "assets/ball.obj"
+        [[model]]
+        name = "plain"
+        path = "assets/plain.obj"
+        [[model]]
+        name = "gone"
+        path = "assets/gone.obj"
+        [[distortion]]
+        name = "Q"
+        quantize = 6
+        [[distortion]]
+        name = "J"
+        jpeg = 10
+        """)
+    from cli import main_study
+
+    with pytest.raises(SystemExit) as code:
+        main_study([str(manifest), "-o", str(tmp_path / "out"), "--workers", "2"])
+    assert code.value.code == 1
+    err = capsys.readouterr().err
+    assert "distort/plain/J failed:" in err and "textures" in err
+    assert "gone.obj" in err
+    assert "18 jobs: 10 done, 0 skipped, 4 failed, 4 blocked" in err
+    table = json.loads((tmp_path / "out" / "results.json").read_text())["rows"]
+    status = {(r["model"], r["distortion"]): r for r in table}
+    assert status[("ball", "Q")]["status"] == "ok" and status[("ball", "J")]["status"] == "ok"
+    assert status[("plain", "Q")]["status"] == "ok" and status[("plain", "Q")]["psnr"] > 20
+    assert status[("plain", "J")]["status"] == "failed"
+    assert status[("plain", "J")]["error"].startswith("distort/plain/J: ")
+    assert status[("gone", "Q")]["status"] == "failed" and status[("gone", "Q")]["psnr"] is None
+    assert "gone.obj" in status[("gone", "Q")]["error"]
+    # Nothing half-written: no temporary files anywhere in the study folder.
+    assert not [p for p in (tmp_path / "out").rglob("*") if ".part" in p.name]
+
+
+def test_dask_cluster_gives_the_local_table(tiny_study: tuple[Path, Path, dict],
+                                            tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    manifest, _, local = tiny_study
+    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                  dashboard_address=None) as cluster:
+        remote = run_study(manifest, tmp_path / "dask", scheduler=cluster.scheduler_address,
+                           progress=False)
+    assert remote["ok"] and remote["counts"]["done"] == 10
+    assert remote["executor"].startswith("tcp://")
+    for a, b in zip(local["rows"], remote["rows"], strict=True):
+        assert a == b  # same clip paths (relative), same metric values, bit for bit
+
+
+def test_unreachable_scheduler_is_one_line_error(tmp_path: Path, monkeypatch) -> None:
+    from renderer.study import runner
+
+    monkeypatch.setattr(runner, "CONNECT_TIMEOUT", "2s")
+    write_sphere(tmp_path / "assets")
+    manifest = write_manifest(tmp_path, TINY.format(render=RENDER, bits=6))
+    from renderer.errors import RendererError
+
+    with pytest.raises(RendererError, match="tcp://127.0.0.1:1: cannot reach"):
+        run_study(manifest, tmp_path / "out", scheduler="tcp://127.0.0.1:1")
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="../shared (real test models) is absent")
+def test_example_manifest_plans_against_shared_assets(tmp_path: Path) -> None:
+    example = REPO / "docs" / "examples" / "bob_small.toml"
+    result = run_study(example, tmp_path / "out", dry_run=True)
+    manifest = load_manifest(example)
+    assert manifest.models[0].path.resolve() == (SHARED / "assets/bob/bob_tri.obj").resolve()
+    assert len(result["jobs"]) == 6 + 2 + 12 + 2
