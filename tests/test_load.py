@@ -811,3 +811,21 @@ def test_shared_avocado_gltf_and_obj_agree() -> None:
     best = np.array([np.abs(gl.uvs[t] - uv).max(axis=1).min()
                      for t, uv in zip(twins, obj.uvs, strict=True)])
     assert np.mean(best < 1e-4) > 0.99, np.mean(best < 1e-4)
+
+
+@pytest.mark.parametrize(
+    "name, content",
+    [
+        ("r.glb", bytes(np.random.default_rng(0).integers(0, 256, 400, dtype=np.uint8))),
+        ("r.gltf", b'{"asset": {"version": "2.0"}, "meshes": [{"primitives": '
+                   b'[{"attributes": {"POSITION": 7}}]}], "nodes": [{"mesh": 0}]}'),
+        ("s.gltf", b'{"asset": {"version": "2.0"}, "scene": 3, "scenes": []}'),
+        ("t.gltf", b'{"asset": {"version": "2.0"}, "nodes": [{"mesh": "x"}]}'),
+        ("u.gltf", b'{"asset": {"version": "1.0"}}'),
+    ],
+)
+def test_malformed_gltf_is_one_line_error(tmp_path: Path, name: str, content: bytes) -> None:
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(RendererError) as e:
+        load_model(tmp_path / name)
+    _one_line(e, name)

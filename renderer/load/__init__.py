@@ -14,6 +14,7 @@ Decisions where the formats are silent (also in docs of each module):
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -52,23 +53,23 @@ def _load(
         what = "is a directory" if tex.is_dir() else "not found"
         raise RendererError(f"{tex}: texture file {what}")
     if kind == "obj":
-        from .obj import load_obj
-
-        model, info = load_obj(
-            path,
-            texture=tex,
-            allow_missing_textures=allow_missing_textures,
-            max_texture_size=max_texture_size,
-        )
+        from .obj import load_obj as loader
     else:
-        from .gltf import load_gltf
-
-        model, info = load_gltf(
+        from .gltf import load_gltf as loader
+    try:
+        model, info = loader(
             path,
             texture=tex,
             allow_missing_textures=allow_missing_textures,
             max_texture_size=max_texture_size,
         )
+    except RendererError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, struct.error) as exc:
+        # Malformed files reach places no explicit check anticipated; still one line.
+        raise RendererError(
+            f"{path}: malformed {kind.upper()} file ({type(exc).__name__}: {exc})"
+        ) from None
     _validate(model)
     return model, info
 
