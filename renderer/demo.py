@@ -17,6 +17,8 @@ from PIL import Image
 from .atomic import atomic_path
 
 SEED = 20160901
+# Bumped whenever the generated files change, so caches keyed on it regenerate.
+DEMO_REVISION = 1
 KNOT_SEGMENTS = 640  # along the curve
 KNOT_SIDES = 64  # around the tube
 KNOT_TEXTURE = (1024, 1024)  # (width, height)
