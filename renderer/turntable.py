@@ -243,10 +243,10 @@ def demo_model_path() -> Path:
     """The built-in demo model, generated on first use into the user's cache folder."""
     import os
 
-    from .demo import write_demo_model
+    from .demo import DEMO_REVISION, write_demo_model
 
     cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    folder = cache / "mesh-turntable" / f"demo-{__version__}"
+    folder = cache / "mesh-turntable" / f"demo-{__version__}-r{DEMO_REVISION}"
     marker = folder / "complete"
     if not marker.is_file():
         from .atomic import atomic_path

@@ -216,6 +216,9 @@ def test_specular_only_where_ks_and_switchable():
     off = first_frame(model, "shaded", width=120, height=120, light_specular=False).astype(int)
     assert glossy.max() > matte.max() + 50
     assert np.abs(off - matte).max() == 0
+    model.materials[0].shininess = 0.0  # "Ks 1 Ns 0" in the wild: treated as matte
+    assert np.abs(first_frame(model, "shaded", width=120, height=120).astype(int)
+                  - matte).max() == 0
 
 
 def test_turntable_frame_order_counter_clockwise():

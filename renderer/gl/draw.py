@@ -180,7 +180,10 @@ class FrameRenderer:
         for batch in self._batches:
             material = self.model.materials[batch.material]
             program["u_base_color"].value = tuple(float(c) for c in material.base_color)
-            program["u_specular"].value = tuple(float(c) for c in material.specular)
+            # Ns < 1 (fuze's "Ks 1, Ns 0") would spread a highlight over the whole lit side;
+            # such a material is treated as matte, as Blender's importer does.
+            specular = material.specular if material.shininess >= 1 else (0.0, 0.0, 0.0)
+            program["u_specular"].value = tuple(float(c) for c in specular)
             program["u_shininess"].value = float(material.shininess)
             program["u_uv_transform"].write(material.uv_transform.T.astype("f4").tobytes())
             texture = self._gpu_textures.get(id(material.texture)) if material.texture else None
