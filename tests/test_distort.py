@@ -589,3 +589,27 @@ def test_uv_transform_is_baked_into_written_uvs(tmp_path):
     corners_b = b.uvs[b.faces.astype(int)].astype(np.float64)
     expected = np.stack([2 * corners_a[..., 0] + 0.25, corners_a[..., 1] - 0.5], axis=-1)
     np.testing.assert_allclose(corners_b, expected, atol=1e-6)
+
+
+def test_cotangent_weights_leave_a_flat_irregular_mesh_in_place():
+    # Cotangent weights reproduce linear functions on a planar mesh (the discrete Laplacian
+    # of x and y vanishes at interior vertices), whatever the vertex spacing; uniform
+    # weights pull irregularly spaced vertices towards their neighbours' centroid.
+    n = 9
+    j, i = np.mgrid[0:n, 0:n]
+    pts = np.stack([i + 0.5 * (j % 2), j * np.sqrt(3) / 2, np.zeros_like(i, float)], -1)
+    pts = pts.reshape(-1, 3).astype(np.float64)
+    rng = np.random.default_rng(7)
+    interior = ((i > 0) & (i < n - 1) & (j > 0) & (j < n - 1)).ravel()
+    pts[interior, :2] += rng.uniform(-0.08, 0.08, (interior.sum(), 2))
+    faces = []
+    for r in range(n - 1):
+        for c in range(n - 1):
+            a, b, d, e = r * n + c, r * n + c + 1, (r + 1) * n + c, (r + 1) * n + c + 1
+            faces += [[a, b, e], [a, e, d]] if r % 2 else [[a, b, d], [b, e, d]]
+    model = Model(Path("flat.obj"), [Mesh(pts.astype(np.float32), np.array(faces, np.uint32),
+                                          0)], [Material("m")])
+    cot = smooth(model, 1, weights="cotangent", lam=1.0)[0].meshes[0].positions
+    uni = smooth(model, 1, weights="uniform", lam=1.0)[0].meshes[0].positions
+    assert np.abs(cot[interior] - pts[interior]).max() < 1e-5
+    assert np.abs(uni[interior] - pts[interior]).max() > 0.02

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..model import Model
 from ._geometry import boundary_edges, edge_keys, welded_faces, with_positions
@@ -22,8 +21,13 @@ def _edges(faces: np.ndarray, n: int) -> np.ndarray:
     return np.stack([keys // n, keys % n], axis=1)
 
 
-def _cotangent_weights(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per directed corner-opposite edge (i, j) the weight cot(angle)/2, summed per edge."""
+def _cotangent_pairs(points: np.ndarray, faces: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Directed pairs (i, j) with weight cot(angle opposite edge ij) / 2, one per corner.
+
+    An interior edge gets two entries (one per adjacent triangle) which the averaging sums,
+    giving the usual (cot a + cot b) / 2.
+    """
     rows, cols, vals = [], [], []
     for k in range(3):
         a, b, c = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
@@ -35,11 +39,11 @@ def _cotangent_weights(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarra
         rows += [b, c]
         cols += [c, b]
         vals += [0.5 * cot, 0.5 * cot]
-    return np.stack([np.concatenate(rows), np.concatenate(cols)], 1), np.concatenate(vals)
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
 
 class _Smoother:
-    """Builds the averaging operator W (rows sum to 1) once per step's geometry."""
+    """Weighted one-ring averages on a fixed connectivity, via bincount (no sparse matrix)."""
 
     def __init__(self, points: np.ndarray, faces: np.ndarray, weights: str) -> None:
         self.n = len(points)
@@ -51,56 +55,49 @@ class _Smoother:
         self.on_border[border.ravel()] = True
         # Vertices on an open border average only their border neighbours (1-D smoothing of
         # the border curve, as in Taubin's paper): otherwise open borders shrink inward fast.
-        self.uniform = self._matrix(edges, np.ones(len(edges)), border)
-        self._uniform_operator: sp.csr_matrix | None = None
+        rows = np.concatenate([edges[:, 0], edges[:, 1]])
+        cols = np.concatenate([edges[:, 1], edges[:, 0]])
+        inner = ~self.on_border[rows]
+        self.border_rows = np.concatenate([border[:, 0], border[:, 1]])
+        self.border_cols = np.concatenate([border[:, 1], border[:, 0]])
+        self.uniform_rows = np.concatenate([rows[inner], self.border_rows])
+        self.uniform_cols = np.concatenate([cols[inner], self.border_cols])
+        self.uniform_den = np.bincount(self.uniform_rows, minlength=self.n).astype(np.float64)
         self.used = np.zeros(self.n, bool)
         self.used[faces.ravel()] = True
 
-    def _matrix(self, edges: np.ndarray, w: np.ndarray, border: np.ndarray) -> sp.csr_matrix:
-        i, j = edges[:, 0], edges[:, 1]
-        rows = np.concatenate([i, j])
-        cols = np.concatenate([j, i])
-        vals = np.concatenate([w, w])
-        keep = ~self.on_border[rows]
-        rows, cols, vals = rows[keep], cols[keep], vals[keep]
-        bi, bj = border[:, 0], border[:, 1]
-        rows = np.concatenate([rows, bi, bj])
-        cols = np.concatenate([cols, bj, bi])
-        vals = np.concatenate([vals, np.ones(2 * len(border))])
-        m = sp.coo_matrix((vals, (rows, cols)), shape=(self.n, self.n)).tocsr()
-        m.sum_duplicates()
-        return m
+    def _average(self, points: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                 w: np.ndarray | None, den: np.ndarray) -> np.ndarray:
+        out = np.empty_like(points)
+        for k in range(3):
+            values = points[cols, k] if w is None else w * points[cols, k]
+            out[:, k] = np.bincount(rows, values, minlength=self.n)
+        ok = den > 0
+        out[ok] /= den[ok, None]
+        out[~ok] = points[~ok]
+        return out
 
-    def operator(self, points: np.ndarray) -> sp.csr_matrix:
+    def average(self, points: np.ndarray) -> np.ndarray:
+        uniform = self._average(points, self.uniform_rows, self.uniform_cols, None,
+                                self.uniform_den)
         if self.weights == "uniform":
-            if self._uniform_operator is None:
-                self._uniform_operator = self._normalised(self.uniform)
-            return self._uniform_operator
-        else:
-            pairs, w = _cotangent_weights(points, self.faces)
-            # Obtuse triangles give negative cotangents; clipping at 0 keeps each step a
-            # convex average, which cannot fold the surface.
-            w = np.maximum(w, 0.0)
-            keep = ~self.on_border[pairs[:, 0]]
-            m = sp.coo_matrix((w[keep], (pairs[keep, 0], pairs[keep, 1])),
-                              shape=(self.n, self.n)).tocsr()
-            border_rows = self.uniform.multiply(self.on_border[:, None]).tocsr()
-            m = (m + border_rows).tocsr()
-            # A vertex whose cotangents all clipped to zero falls back to uniform weights.
-            empty = np.asarray(m.sum(axis=1)).ravel() <= 0
-            if empty.any():
-                m = (m + self.uniform.multiply(empty[:, None])).tocsr()
-        return self._normalised(m)
-
-    @staticmethod
-    def _normalised(m: sp.csr_matrix) -> sp.csr_matrix:
-        sums = np.asarray(m.sum(axis=1)).ravel()
-        inv = np.where(sums > 0, 1.0 / np.where(sums > 0, sums, 1.0), 0.0)
-        return (sp.diags(inv) @ m).tocsr()
+            return uniform
+        rows, cols, w = _cotangent_pairs(points, self.faces)
+        # Obtuse triangles give negative cotangents; clipping at 0 keeps each step a
+        # convex average, which cannot fold the surface.
+        keep = ~self.on_border[rows] & (w > 0)
+        rows = np.concatenate([rows[keep], self.border_rows])
+        cols = np.concatenate([cols[keep], self.border_cols])
+        w = np.concatenate([w[keep], np.ones(len(self.border_rows))])
+        den = np.bincount(rows, w, minlength=self.n)
+        cot = self._average(points, rows, cols, w, den)
+        # A vertex whose cotangents all clipped to zero falls back to uniform weights.
+        fallback = den <= 0
+        cot[fallback] = uniform[fallback]
+        return cot
 
     def step(self, points: np.ndarray, factor: float) -> np.ndarray:
-        w = self.operator(points)
-        delta = w @ points - points
+        delta = self.average(points) - points
         # Unreferenced points have no neighbours; they stay where they are.
         delta[~self.used] = 0.0
         return points + factor * delta
