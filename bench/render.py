@@ -1,0 +1,708 @@
+"""Rendering benchmark (issue 2, item 13): our renderer against its peers, side by side.
+
+Figures, each measured in the same run on the same machine:
+
+1. frames/s of ``turntable_frames`` (render and read back, frames discarded) against a bare
+   moderngl loop doing the same draw and readback with the same vertex data and textures,
+   at 1920x1080 with 4x MSAA, both modes, on a generated 250k-vertex mesh with a 4096^2
+   texture and on every shared asset. Target: ours >= 0.85x bare.
+2. the same against pyrender's OffscreenRenderer (EGL) in a child process run by an
+   interpreter that has pyrender (``--pyrender-python``). Target: ours >= 3x pyrender.
+3. end-to-end seconds of the full 15 s clip with h264 encoding (``render_turntables``)
+   against render-only plus encode-only seconds. Target: end-to-end < the sum.
+4. peak RSS (the process and its ffmpeg) of a 3 s and a 15 s clip, each rendered and encoded
+   in a fresh process. Target: equal within 5 %.
+
+Throughput figures are medians over blocks that alternate between ours and the bare loop,
+so that load from other processes on this (noisy, 2-core) machine hits both alike.
+
+Usage: python bench/render.py [--quick] [--assets DIR] [--json FILE]
+                              [--pyrender-python PATH] [--sections fps,pyrender,clip,rss]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+WIDTH, HEIGHT, FPS, MSAA = 1920, 1080, 30, 4
+BARE_TARGET, PYRENDER_TARGET, RSS_TOLERANCE = 0.85, 3.0, 0.05
+DEFAULT_ASSETS = Path("/work/shared/assets")
+
+# name: (model file, explicit texture or None), relative to --assets.
+ASSETS: dict[str, tuple[str, str | None]] = {
+    "spot": ("spot/spot_triangulated.obj", "spot/spot_texture.png"),
+    "bob": ("bob/bob_tri.obj", None),
+    "spider": ("spider/spider.obj", None),
+    "fuze": ("fuze/fuze.obj", None),
+    "pizza_kaolin": ("pizza_kaolin/pizza.obj", None),
+    "avocado_kaolin": ("avocado_kaolin/avocado.gltf", None),
+    "BoxTextured_gltf": ("BoxTextured_gltf/BoxTextured.gltf", None),
+    "CesiumMilkTruck_glb": ("CesiumMilkTruck_glb/CesiumMilkTruck.glb", None),
+}
+QUICK_ASSETS = ("spot", "BoxTextured_gltf")
+SECTIONS = ("fps", "pyrender", "clip", "rss")
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+# =========================================================================== bare moderngl
+
+_BARE_VERTEX = """
+#version 330
+uniform mat4 u_mvp;
+uniform mat3 u_normal_matrix;
+in vec3 in_position;
+in vec3 in_normal;
+in vec2 in_uv;
+out vec3 v_normal;
+out vec2 v_uv;
+void main() {
+    gl_Position = u_mvp * vec4(in_position, 1.0);
+    v_normal = u_normal_matrix * in_normal;
+    v_uv = in_uv;
+}
+"""
+
+_BARE_FRAGMENT = """
+#version 330
+uniform sampler2D u_texture;
+uniform bool u_has_texture;
+uniform vec4 u_base_color;
+uniform vec3 u_light;
+uniform bool u_shaded;
+in vec3 v_normal;
+in vec2 v_uv;
+out vec4 frag_color;
+void main() {
+    vec4 albedo = u_base_color;
+    if (u_has_texture) {
+        albedo *= texture(u_texture, v_uv);
+    }
+    if (!u_shaded) {
+        frag_color = albedo;
+        return;
+    }
+    float lambert = abs(dot(normalize(v_normal), u_light));
+    frag_color = vec4(albedo.rgb * (0.2 + 0.8 * lambert), 1.0);
+}
+"""
+
+
+class BareLoop:
+    """What one would write with moderngl alone: one VAO and one RGBA8 texture per material,
+    a minimal diffuse shader, a 4x MSAA RGBA8 renderbuffer, a blit resolve and an RGB read."""
+
+    def __init__(self, model: Any, normals: list[np.ndarray], width: int, height: int,
+                 samples: int) -> None:
+        import moderngl
+
+        self.moderngl = moderngl
+        self.ctx = ctx = moderngl.create_standalone_context(backend="egl", require=330)
+        self.width, self.height = width, height
+        self.program = ctx.program(vertex_shader=_BARE_VERTEX, fragment_shader=_BARE_FRAGMENT)
+        self.textures: dict[int, Any] = {}
+        for material in model.materials:
+            if material.texture is not None and id(material.texture) not in self.textures:
+                image = material.texture.image
+                gpu = ctx.texture((image.shape[1], image.shape[0]), 4,
+                                  np.ascontiguousarray(image[::-1]).tobytes())
+                gpu.build_mipmaps()
+                gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+                self.textures[id(material.texture)] = gpu
+        self.batches = []
+        for mesh, normal in zip(model.meshes, normals, strict=True):
+            vertex = np.zeros(len(mesh.positions),
+                              dtype=[("p", "f4", 3), ("n", "f4", 3), ("uv", "f4", 2)])
+            vertex["p"] = mesh.positions
+            vertex["n"] = normal
+            if mesh.uvs is not None:
+                vertex["uv"] = mesh.uvs
+            vao = ctx.vertex_array(
+                self.program,
+                [(ctx.buffer(vertex.tobytes()), "3f 3f 2f", "in_position", "in_normal", "in_uv")],
+                index_buffer=ctx.buffer(np.ascontiguousarray(mesh.faces, np.uint32).tobytes()),
+                index_element_size=4)
+            material = model.materials[mesh.material]
+            self.batches.append((vao, tuple(float(c) for c in material.base_color),
+                                 self.textures.get(id(material.texture))))
+        size = (width, height)
+        self.msaa_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4, samples=samples)],
+                                        ctx.depth_renderbuffer(size, samples=samples))
+        self.resolved_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4)])
+
+    def frame(self, model_view: np.ndarray, projection: np.ndarray, light: np.ndarray,
+              shaded: bool) -> np.ndarray:
+        moderngl, ctx, program = self.moderngl, self.ctx, self.program
+        program["u_mvp"].write((projection @ model_view).T.astype("f4").tobytes())
+        program["u_normal_matrix"].write(
+            np.linalg.inv(model_view[:3, :3]).astype("f4").tobytes())  # (M^-1)^T, column-major
+        program["u_light"].value = tuple(float(c) for c in light)
+        program["u_shaded"].value = shaded
+        self.msaa_fbo.use()
+        ctx.enable(moderngl.DEPTH_TEST)
+        self.msaa_fbo.clear(0.5, 0.5, 0.5, 1.0)
+        for vao, base_color, texture in self.batches:
+            program["u_base_color"].value = base_color
+            program["u_has_texture"].value = texture is not None
+            if texture is not None:
+                texture.use(0)
+            vao.render(moderngl.TRIANGLES)
+        ctx.copy_framebuffer(self.resolved_fbo, self.msaa_fbo)
+        data = self.resolved_fbo.read(components=3)
+        return np.frombuffer(data, np.uint8).reshape(self.height, self.width, 3)
+
+    def release(self) -> None:
+        self.ctx.release()
+
+
+# =========================================================================== fps blocks
+
+
+def _scene(frames: int) -> Any:
+    from renderer.scene import load_scene
+
+    return load_scene(None, width=WIDTH, height=HEIGHT, duration=frames / FPS, fps=FPS,
+                      msaa=MSAA)
+
+
+Block = tuple[list[float], list[float]]
+"""Wall-clock and process CPU seconds (all threads, llvmpipe's included) of each frame."""
+
+
+def ours_block(model: Any, mode: str, timed: int) -> Block:
+    """Seconds per frame of ``timed`` frames; frame 0 (context, upload) is not counted."""
+    from renderer.turntable import turntable_frames
+
+    wall: list[float] = []
+    cpu: list[float] = []
+    start: tuple[float, float] | None = None
+    for _frame in turntable_frames(model, mode, width=WIDTH, height=HEIGHT,
+                                   duration=(timed + 1) / FPS, fps=FPS, msaa=MSAA):
+        now = (time.perf_counter(), time.process_time())
+        if start is not None:
+            wall.append(now[0] - start[0])
+            cpu.append(now[1] - start[1])
+        start = (time.perf_counter(), time.process_time())
+    return wall, cpu
+
+
+def bare_block(model: Any, normals: list[np.ndarray], mode: str, timed: int) -> Block:
+    """The bare loop over the same angles and the same camera as ``ours_block``."""
+    from renderer.scene import fit_framing, turntable_angles
+
+    scene = _scene(timed + 1)
+    framing = fit_framing(model.bounds, scene)
+    view, projection = framing.view_matrix(), framing.projection_matrix()
+    loop = BareLoop(model, normals, WIDTH, HEIGHT, MSAA)
+    wall: list[float] = []
+    cpu: list[float] = []
+    try:
+        for i, degrees in enumerate(turntable_angles(scene)):
+            start = (time.perf_counter(), time.process_time())
+            loop.frame(view @ framing.model_matrix(float(degrees)), projection,
+                       framing.light_direction, mode == "shaded")
+            if i:
+                wall.append(time.perf_counter() - start[0])
+                cpu.append(time.process_time() - start[1])
+    finally:
+        loop.release()
+    return wall, cpu
+
+
+def fps_of(times: list[float]) -> float:
+    return len(times) / sum(times) if times else float("nan")
+
+
+def measure_fps(name: str, model: Any, normals: list[np.ndarray], blocks: int, timed: int,
+                ) -> dict[str, Any]:
+    from _common import median
+
+    result: dict[str, Any] = {}
+    for mode in ("shaded", "albedo"):
+        ours, bare, ratios, cpu_ratios, ours_cpu = [], [], [], [], []
+        for b in range(blocks):
+            # Alternate which runs first so a slow drift of machine load favours neither.
+            if b % 2 == 0:
+                o = ours_block(model, mode, timed)
+                r = bare_block(model, normals, mode, timed)
+            else:
+                r = bare_block(model, normals, mode, timed)
+                o = ours_block(model, mode, timed)
+            ours.append(fps_of(o[0]))
+            bare.append(fps_of(r[0]))
+            ratios.append(ours[-1] / bare[-1])
+            # CPU seconds per frame hardly depend on other processes' load: a second view.
+            cpu_ratios.append(sum(r[1]) / sum(o[1]))
+            ours_cpu.append(sum(o[1]) / len(o[1]))
+        result[mode] = {"ours_fps": median(ours), "bare_fps": median(bare),
+                        "ratio": median(ratios), "cpu_ratio": median(cpu_ratios),
+                        "ours_cpu_s_per_frame": median(ours_cpu),
+                        "ours_blocks": ours, "bare_blocks": bare}
+        log(f"{name} {mode}: ours {median(ours):.2f} fps, bare {median(bare):.2f} fps, "
+            f"ratio {median(ratios):.2f} (CPU-time ratio {median(cpu_ratios):.2f})")
+    return result
+
+
+# =========================================================================== pyrender
+
+
+def pyrender_status(python: str) -> tuple[bool, str]:
+    env = dict(os.environ, PYOPENGL_PLATFORM="egl")
+    try:
+        proc = subprocess.run([python, "-c", "import pyrender; print(pyrender.__version__)"],
+                              capture_output=True, text=True, env=env, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return False, f"{python}: cannot run ({exc})"
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["?"])[-1]
+        return False, f"{python}: import pyrender failed ({last})"
+    return True, f"pyrender {proc.stdout.strip()} via {python}"
+
+
+def pyrender_spec(model: Any, blocks: int, timed: int) -> dict[str, Any]:
+    from renderer.scene import fit_framing, turntable_angles
+
+    scene = _scene(timed + 1)
+    framing = fit_framing(model.bounds, scene)
+    view = framing.view_matrix()
+    return {
+        "width": WIDTH, "height": HEIGHT, "blocks": blocks,
+        "modes": ["shaded", "albedo"],
+        "fov_y": framing.fov_y, "near": framing.near, "far": framing.far,
+        "model_views": [(view @ framing.model_matrix(float(d))).tolist()
+                        for d in turntable_angles(scene)],
+        "light_position": framing.light_position.tolist(),
+        "light_direction": framing.light_direction.tolist(),
+        "cone_inner": framing.cone_inner, "cone_outer": framing.cone_outer,
+        "distance": framing.distance,
+    }
+
+
+def measure_pyrender(python: str, npz: Path, spec: dict[str, Any]) -> dict[str, Any]:
+    env = dict(os.environ, PYOPENGL_PLATFORM="egl")
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as handle:
+        json.dump(spec, handle)
+    try:
+        proc = subprocess.run([python, __file__, "--child-pyrender", str(npz), handle.name],
+                              capture_output=True, text=True, env=env, timeout=1800)
+    finally:
+        os.unlink(handle.name)
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["?"])[-1]
+        raise RuntimeError(f"pyrender child failed: {last}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def child_pyrender(npz: str, spec_file: str) -> None:
+    """Runs under the pyrender interpreter: no ``renderer`` package, only numpy + pyrender."""
+    import pyrender
+
+    spec = json.loads(Path(spec_file).read_text())
+    data = np.load(npz)
+    n_meshes, n_materials, n_textures = (int(v) for v in data["counts"])
+    sampler = pyrender.Sampler(magFilter=0x2601, minFilter=0x2703)  # LINEAR, LINEAR_MIPMAP_LINEAR
+    textures = [pyrender.Texture(source=data[f"texture{i}"], source_channels="RGBA",
+                                 sampler=sampler) for i in range(n_textures)]
+    materials = []
+    for i in range(n_materials):
+        index = int(data[f"material{i}_texture"])
+        # Matte, two-sided: as close to our Lambert + two-sided lighting as the PBR model goes.
+        materials.append(pyrender.MetallicRoughnessMaterial(
+            baseColorFactor=data[f"material{i}_base_color"].tolist(),
+            baseColorTexture=textures[index] if index >= 0 else None,
+            metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True))
+    primitives = []
+    for i in range(n_meshes):
+        uvs = data[f"mesh{i}_uvs"] if f"mesh{i}_uvs" in data else None
+        primitives.append(pyrender.Primitive(
+            positions=data[f"mesh{i}_positions"], normals=data[f"mesh{i}_normals"],
+            texcoord_0=uvs, indices=data[f"mesh{i}_faces"],
+            material=materials[int(data[f"mesh{i}_material"])]))
+    scene = pyrender.Scene(bg_color=[0.5, 0.5, 0.5, 1.0], ambient_light=[0.2, 0.2, 0.2])
+    mesh_node = scene.add(pyrender.Mesh(primitives))
+    # Everything lives in camera space: the camera sits at the origin looking down -z.
+    scene.add(pyrender.PerspectiveCamera(yfov=np.radians(spec["fov_y"]), znear=spec["near"],
+                                         zfar=spec["far"],
+                                         aspectRatio=spec["width"] / spec["height"]))
+    z = np.array(spec["light_direction"], float)  # a spot light shines down its -z axis
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    light_pose = np.eye(4)
+    light_pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    light_pose[:3, 3] = spec["light_position"]
+    scene.add(pyrender.SpotLight(color=np.ones(3), intensity=3.0 * spec["distance"] ** 2,
+                                 innerConeAngle=np.radians(spec["cone_inner"]),
+                                 outerConeAngle=np.radians(min(spec["cone_outer"], 89.0))),
+              pose=light_pose)
+    renderer = pyrender.OffscreenRenderer(spec["width"], spec["height"])
+    flags = {"shaded": pyrender.RenderFlags.NONE, "albedo": pyrender.RenderFlags.FLAT}
+    poses = [np.array(m) for m in spec["model_views"]]
+    results: dict[str, list[float]] = {mode: [] for mode in spec["modes"]}
+    cpu: dict[str, list[float]] = {mode: [] for mode in spec["modes"]}
+    for _ in range(spec["blocks"]):
+        for mode in spec["modes"]:
+            wall, used = 0.0, 0.0
+            for i, pose in enumerate(poses):
+                scene.set_pose(mesh_node, pose)
+                start = (time.perf_counter(), time.process_time())
+                color, _depth = renderer.render(scene, flags=flags[mode])
+                if i:
+                    wall += time.perf_counter() - start[0]
+                    used += time.process_time() - start[1]
+            assert color.shape == (spec["height"], spec["width"], 3)
+            results[mode].append((len(poses) - 1) / wall)
+            cpu[mode].append(used / (len(poses) - 1))
+    renderer.delete()
+    print(json.dumps({"fps_blocks": results, "cpu_s_per_frame_blocks": cpu}))
+
+
+# =========================================================================== clips
+
+
+def child_clip(npz: str, duration: float, out: str, encode: bool) -> None:
+    """Render the generated model's shaded clip in this fresh process; print seconds and RSS."""
+    import resource
+
+    from _common import load_model_npz
+
+    model = load_model_npz(Path(npz))
+    start = time.perf_counter()
+    if encode:
+        from renderer.turntable import render_turntables
+
+        info = render_turntables(model, ("shaded",), out, None, codec="h264", crf=18,
+                                 preset="medium", progress=False, width=WIDTH, height=HEIGHT,
+                                 duration=duration, fps=FPS, msaa=MSAA)[0]
+        frames = int(info["frames"])
+    else:
+        from renderer.turntable import turntable_frames
+
+        frames = sum(1 for _ in turntable_frames(model, "shaded", width=WIDTH, height=HEIGHT,
+                                                 duration=duration, fps=FPS, msaa=MSAA))
+    seconds = time.perf_counter() - start
+    print(json.dumps({
+        "seconds": seconds, "frames": frames,
+        "self_maxrss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "children_maxrss_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+    }))
+
+
+def run_clip_child(npz: Path, duration: float, out: Path, encode: bool) -> dict[str, Any]:
+    from _common import run_measuring_rss
+
+    cmd = [sys.executable, __file__, "--child-clip", str(npz), str(duration), str(out),
+           "encode" if encode else "render"]
+    peak, stdout, _ = run_measuring_rss(cmd)
+    result = json.loads(stdout.strip().splitlines()[-1])
+    result["peak_rss_mib"] = peak
+    return result
+
+
+def encode_only(model: Any, frames: int, distinct: int, out: Path) -> float:
+    """Seconds for ClipWriter to encode ``frames`` frames cycling ``distinct`` real ones.
+
+    The distinct frames are the clip's first ones (consecutive angles), so neighbouring frames
+    differ as in the real clip except at each wrap-around.
+    """
+    from itertools import islice
+
+    from renderer.turntable import turntable_frames
+    from renderer.video import ClipWriter
+
+    pool = [f.copy() for f in islice(turntable_frames(
+        model, "shaded", width=WIDTH, height=HEIGHT, duration=frames / FPS, fps=FPS,
+        msaa=MSAA), distinct)]
+    start = time.perf_counter()
+    with ClipWriter(out, WIDTH, HEIGHT, FPS, codec="h264", crf=18, preset="medium") as writer:
+        for i in range(frames):
+            writer.write(pool[i % len(pool)])
+    return time.perf_counter() - start
+
+
+# =========================================================================== report
+
+
+def verdict(ok: bool | None) -> str:
+    return "n/a" if ok is None else ("met" if ok else "NOT met")
+
+
+def fmt(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None or value != value else f"{value:.{digits}f}"
+
+
+def print_report(res: dict[str, Any]) -> None:
+    m = res["machine"]
+    print(f"Machine: {m['nproc']} cores ({m.get('cpu', '?')}), GL_RENDERER {m['gl_renderer']}, "
+          f"GL_VERSION {m['gl_version']}")
+    print(f"Load average (1 min) at start {m['loadavg_start']:.1f}, at end "
+          f"{m.get('loadavg_end', float('nan')):.1f}: other processes share these cores")
+    print(f"Settings: {WIDTH}x{HEIGHT}, {MSAA}x MSAA, {res['blocks']} blocks x "
+          f"{res['timed_frames']} timed frames (medians over blocks), "
+          f"{res['wall_seconds']:.0f} s for this run")
+    fps = res.get("fps", {})
+    if fps:
+        print()
+        print("Frames/s, render + readback, frames discarded")
+        print("(ratios are of frames/s, wall clock; 'cpu' columns are the same ratios of CPU "
+              "seconds per frame, which other processes' load hardly moves)")
+        header = (f"{'model':<20} {'verts':>7} {'faces':>7} {'mode':<7} {'ours':>6} {'bare':>6} "
+                  f"{'ours/bare':>9} {'cpu':>5} {'pyrender':>8} {'ours/pyr':>8} {'cpu':>5}")
+        print(header)
+        print("-" * len(header))
+        for name, entry in fps.items():
+            for mode in ("shaded", "albedo"):
+                row = entry.get(mode)
+                if row is None:
+                    continue
+                pyr = row.get("pyrender_fps")
+                print(f"{name:<20} {entry['vertices']:>7} {entry['faces']:>7} {mode:<7} "
+                      f"{fmt(row.get('ours_fps')):>6} {fmt(row.get('bare_fps')):>6} "
+                      f"{fmt(row.get('ratio')):>9} {fmt(row.get('cpu_ratio')):>5} "
+                      f"{fmt(pyr):>8} {fmt(row.get('pyrender_ratio')):>8} "
+                      f"{fmt(row.get('pyrender_cpu_ratio')):>5}")
+        for name, entry in fps.items():
+            if entry.get("skipped"):
+                print(f"{name}: skipped ({entry['skipped']})")
+        ratios = [row["ratio"] for e in fps.values() for k, row in e.items()
+                  if k in ("shaded", "albedo") and "ratio" in row]
+        met = sum(r >= BARE_TARGET for r in ratios)
+        if ratios:
+            print(f"Target ours/bare >= {BARE_TARGET}: {verdict(met == len(ratios))} "
+                  f"({met} of {len(ratios)} rows)")
+        pyr = [row["pyrender_ratio"] for e in fps.values() for k, row in e.items()
+               if k in ("shaded", "albedo") and row.get("pyrender_ratio") is not None]
+        if pyr:
+            met = sum(r >= PYRENDER_TARGET for r in pyr)
+            print(f"Target ours/pyrender >= {PYRENDER_TARGET}: "
+                  f"{verdict(met == len(pyr))} ({met} of {len(pyr)} rows)")
+        print(f"pyrender: {res.get('pyrender_status', 'not run')}")
+    clip = res.get("clip")
+    if clip:
+        print()
+        print(f"Clip, {clip['model']} shaded, {clip['duration']:g} s = {clip['frames']} frames, "
+              f"h264 crf 18 preset medium (single runs, each in a fresh process but encode-only)")
+        print(f"  render-only  {clip['render_only_s']:8.1f} s  (turntable_frames, frames "
+              f"discarded)")
+        print(f"  encode-only  {clip['encode_only_s']:8.1f} s  (ClipWriter, "
+              f"{clip['encode_distinct']} distinct frames cycled)")
+        print(f"  sum          {clip['sum_s']:8.1f} s")
+        print(f"  end-to-end   {clip['end_to_end_s']:8.1f} s  (render_turntables)  "
+              f"= {clip['end_to_end_s'] / clip['sum_s']:.2f} of the sum")
+        print(f"Target end-to-end < render-only + encode-only: "
+              f"{verdict(clip['end_to_end_s'] < clip['sum_s'])}")
+    rss = res.get("rss")
+    if rss:
+        print()
+        print(f"Peak RSS, render + encode in a fresh process ({rss['model']} shaded); "
+              f"max over the process and its ffmpeg")
+        for row in rss["clips"]:
+            print(f"  {row['duration']:>5g} s clip ({row['frames']:>3} frames): "
+                  f"{row['peak_rss_mib']:7.1f} MiB  (python {row['self_maxrss_mib']:.1f}, "
+                  f"ffmpeg {row['children_maxrss_mib']:.1f})")
+        print(f"  long/short ratio {rss['ratio']:.3f}; target within {RSS_TOLERANCE:.0%}: "
+              f"{verdict(abs(rss['ratio'] - 1) <= RSS_TOLERANCE)}")
+
+
+# =========================================================================== main
+
+
+def load_assets(folder: Path, names: Iterable[str]) -> tuple[dict[str, Any], dict[str, str]]:
+    from renderer.load import load_model
+
+    models, skipped = {}, {}
+    for name in names:
+        rel, texture = ASSETS[name]
+        path = folder / rel
+        if not path.is_file():
+            skipped[name] = f"{path} not found"
+            continue
+        try:
+            models[name] = load_model(path, texture=folder / texture if texture else None)
+        except Exception as exc:  # noqa: BLE001 - a model that fails to load is reported, not fatal
+            skipped[name] = f"load failed: {exc}"
+    return models, skipped
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer frames, the generated mesh and two assets, short clips")
+    parser.add_argument("--assets", type=Path, default=DEFAULT_ASSETS,
+                        help=f"shared assets folder (default {DEFAULT_ASSETS}); missing ones "
+                             "are skipped")
+    parser.add_argument("--json", type=Path, help="also save every figure to this file")
+    parser.add_argument("--pyrender-python", default=sys.executable,
+                        help="interpreter that can import pyrender (default: this one)")
+    parser.add_argument("--sections", default=",".join(SECTIONS),
+                        help=f"comma-separated subset of {','.join(SECTIONS)}")
+    parser.add_argument("--models", help="comma-separated subset of models to time "
+                                         "(generated_250k and asset names)")
+    parser.add_argument("--blocks", type=int, help="alternating blocks per figure")
+    parser.add_argument("--frames", type=int, help="timed frames per block")
+    parser.add_argument("--child-pyrender", nargs=2, help=argparse.SUPPRESS)
+    parser.add_argument("--child-clip", nargs=4, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+
+    if args.child_pyrender:
+        child_pyrender(*args.child_pyrender)
+        return 0
+    if args.child_clip:
+        npz, duration, out, what = args.child_clip
+        child_clip(npz, float(duration), out, what == "encode")
+        return 0
+
+    sections = {s.strip() for s in args.sections.split(",") if s.strip()}
+    unknown = sections - set(SECTIONS)
+    if unknown:
+        parser.error(f"unknown sections {sorted(unknown)}")
+    return run(args, sections)
+
+
+def run(args: argparse.Namespace, sections: set[str]) -> int:
+    from _common import (
+        GENERATED_NAME,
+        generated_model,
+        machine_description,
+        median,
+        save_model_npz,
+    )
+
+    from renderer.geometry import welded_vertex_normals
+    from renderer.gl.context import create_context
+
+    began = time.perf_counter()
+    quick = args.quick
+    blocks = args.blocks or (3 if quick else 5)
+    timed = args.frames or (2 if quick else 6)
+    # Small assets render fast: more frames per block costs little and steadies the figure.
+    timed_small = args.frames or (6 if quick else 20)
+    gl = create_context("egl")
+    machine = machine_description()
+    machine.update(gl_renderer=gl.renderer, gl_version=gl.version, gl_backend=gl.backend,
+                   loadavg_start=os.getloadavg()[0])
+    gl.release()
+    res: dict[str, Any] = {"machine": machine, "quick": quick, "blocks": blocks,
+                           "timed_frames": timed, "timed_frames_small_models": timed_small,
+                           "width": WIDTH, "height": HEIGHT, "msaa": MSAA}
+
+    log("generating the 250k-vertex model with a 4096^2 texture")
+    models: dict[str, Any] = {GENERATED_NAME: generated_model()}
+    names = QUICK_ASSETS if quick else tuple(ASSETS)
+    assets, skipped = load_assets(args.assets, names)
+    models.update(assets)
+    if args.models:
+        wanted = {n.strip() for n in args.models.split(",")}
+        models = {k: v for k, v in models.items() if k in wanted}
+
+    pyrender_python = None
+    if "pyrender" in sections:
+        ok, status = pyrender_status(args.pyrender_python)
+        res["pyrender_status"] = status if ok else f"skipped: {status}"
+        log(res["pyrender_status"])
+        pyrender_python = args.pyrender_python if ok else None
+    else:
+        res["pyrender_status"] = "not run (--sections)"
+
+    with tempfile.TemporaryDirectory(prefix="bench_render_") as tmp_name:
+        tmp = Path(tmp_name)
+        npz_paths: dict[str, Path] = {}
+        fps: dict[str, Any] = {}
+        for name, model in models.items():
+            normals = welded_vertex_normals(model)
+            npz_paths[name] = tmp / f"{name}.npz"
+            save_model_npz(model, normals, npz_paths[name])
+            n_timed = timed if model.vertex_count > 50_000 else timed_small
+            entry: dict[str, Any] = {"vertices": model.vertex_count, "faces": model.face_count,
+                                     "textures": sorted({m.texture.size for m in model.materials
+                                                         if m.texture is not None}),
+                                     "timed_frames": n_timed}
+            if "fps" in sections:
+                entry.update(measure_fps(name, model, normals, blocks, n_timed))
+            if pyrender_python is not None:
+                try:
+                    pyr = measure_pyrender(pyrender_python, npz_paths[name],
+                                           pyrender_spec(model, blocks, n_timed))
+                    for mode, values in pyr["fps_blocks"].items():
+                        row = entry.setdefault(mode, {})
+                        row["pyrender_fps"] = median(values)
+                        row["pyrender_blocks"] = values
+                        row["pyrender_cpu_s_per_frame"] = median(
+                            pyr["cpu_s_per_frame_blocks"][mode])
+                        if "ours_fps" in row:
+                            row["pyrender_ratio"] = row["ours_fps"] / row["pyrender_fps"]
+                            row["pyrender_cpu_ratio"] = (row["pyrender_cpu_s_per_frame"]
+                                                         / row["ours_cpu_s_per_frame"])
+                        log(f"{name} {mode}: pyrender {median(values):.2f} fps")
+                except (RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
+                    entry["pyrender_error"] = str(exc)
+                    log(f"{name}: {exc}")
+            fps[name] = entry
+        for name, why in skipped.items():
+            fps[name] = {"skipped": why}
+            log(f"{name}: skipped ({why})")
+        res["fps"] = fps if ("fps" in sections or pyrender_python) else {}
+
+        if {"clip", "rss"} & sections:
+            if GENERATED_NAME not in npz_paths:
+                model = generated_model()
+                npz_paths[GENERATED_NAME] = tmp / f"{GENERATED_NAME}.npz"
+                save_model_npz(model, welded_vertex_normals(model), npz_paths[GENERATED_NAME])
+            npz = npz_paths[GENERATED_NAME]
+            full = 1.0 if quick else 15.0
+            short = 0.5 if quick else 3.0
+            end_to_end = None
+            if "rss" in sections or "clip" in sections:
+                log(f"end-to-end {full:g} s clip (render + h264) in a fresh process")
+                end_to_end = run_clip_child(npz, full, tmp / "full.mp4", encode=True)
+                log(f"  {end_to_end['seconds']:.1f} s, peak RSS "
+                    f"{end_to_end['peak_rss_mib']:.0f} MiB")
+            if "clip" in sections:
+                log(f"render-only {full:g} s clip in a fresh process")
+                render_only = run_clip_child(npz, full, tmp / "unused.mp4", encode=False)
+                log(f"  {render_only['seconds']:.1f} s")
+                distinct = 4 if quick else 16
+                log(f"encode-only: {end_to_end['frames']} frames ({distinct} distinct)")
+                from _common import load_model_npz
+
+                encode_s = encode_only(load_model_npz(npz), end_to_end["frames"], distinct,
+                                       tmp / "encode_only.mp4")
+                log(f"  {encode_s:.1f} s")
+                res["clip"] = {
+                    "model": GENERATED_NAME, "duration": full, "frames": end_to_end["frames"],
+                    "render_only_s": render_only["seconds"], "encode_only_s": encode_s,
+                    "encode_distinct": distinct,
+                    "sum_s": render_only["seconds"] + encode_s,
+                    "end_to_end_s": end_to_end["seconds"],
+                    "render_only_peak_rss_mib": render_only["peak_rss_mib"],
+                }
+            if "rss" in sections:
+                log(f"peak RSS of a {short:g} s clip in a fresh process")
+                short_run = run_clip_child(npz, short, tmp / "short.mp4", encode=True)
+                clips = [dict(short_run, duration=short), dict(end_to_end, duration=full)]
+                res["rss"] = {"model": GENERATED_NAME, "clips": clips,
+                              "ratio": clips[1]["peak_rss_mib"] / clips[0]["peak_rss_mib"]}
+    res["wall_seconds"] = time.perf_counter() - began
+    machine["loadavg_end"] = os.getloadavg()[0]
+    print_report(res)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+        log(f"figures saved to {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
