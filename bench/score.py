@@ -125,6 +125,7 @@ def main() -> None:
         for _ in range(args.repeats):
             for kind in times:
                 r = run_case(kind, ref, dist)
+                print(f"  {pair} {kind}: {r['seconds']:.1f} s", file=sys.stderr, flush=True)
                 times[kind].append(r["seconds"])
                 rss[kind] = r
         if not args.no_vmaf:

@@ -19,8 +19,8 @@ Decoding (``probe``, ``iter_frames``): one ffmpeg process per clip writes raw fr
 the stream's own pixel format and we slice the Y plane from the raw buffer. Asking ffmpeg for
 ``-pix_fmt gray`` would not do: it expands limited range (16-235) to full range (verified on
 ffmpeg 9: only 0.3 % of samples survive unchanged). For RGB clips (libx264rgb, FFV1 RGB, PNG)
-luma is ``0.299 R + 0.587 G + 0.114 B`` (BT.601 weights, as in ITU-R BT.601 and MSU VQMT's
-"Y" for RGB input), as float32 without rounding.
+luma is ``0.299 R + 0.587 G + 0.114 B`` (ITU-R BT.601 luma weights), as float32 without
+rounding.
 """
 
 from __future__ import annotations

@@ -239,3 +239,16 @@ def test_cli_errors_and_exit_codes(clips: dict, tmp_path: Path, capsys) -> None:
     js = tmp_path / "fail.json"
     code, _, _ = _cli([str(clips["ref"]), str(clips["small"]), "--json", str(js)], capsys)
     assert code == 1 and not js.exists()
+
+
+def test_zero_frame_clip(clips: dict, tmp_path: Path, capsys) -> None:
+    zero = tmp_path / "zero.mkv"
+    video.subprocess.run([video.ffmpeg_exe(), "-v", "error", "-f", "lavfi", "-i",
+                          f"testsrc2=size={W}x{H}", "-frames:v", "0", "-c:v", "ffv1",
+                          str(zero)], check=True)
+    with pytest.raises(RendererError, match=r"zero\.mkv: "):
+        score_clips(clips["ref"], zero)
+    empty = tmp_path / "no_frames"
+    empty.mkdir()
+    code, _, err = _cli([str(empty), str(clips["ref"])], capsys)
+    assert code == 1 and "no_frames: no frame_00000.png" in err

@@ -157,14 +157,13 @@ def msssim(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
                          f"{reference.shape[1]}x{reference.shape[0]}")
     g = gaussian_1d(window, sigma).astype(np.float32)
     c1, c2 = (k1 * peak) ** 2, (k2 * peak) ** 2
-    x = np.asarray(reference, dtype=np.float32)
-    y = np.asarray(distorted, dtype=np.float32)
-    # Centre on the frames' global mean so that second moments lose little to float32
+    # u and v straight from the input (uint8 frames need no separate float copies).
+    u = np.add(reference, distorted, dtype=np.float32)
+    v = np.subtract(reference, distorted, dtype=np.float32)
+    # Centre u on the frames' global mean so that second moments lose little to float32
     # cancellation; variances do not depend on it and the luminance term adds it back.
-    offset = 0.5 * (float(x.mean(dtype=np.float64)) + float(y.mean(dtype=np.float64)))
-    u = x + y
+    offset = 0.5 * float(u.mean(dtype=np.float64))
     u -= np.float32(2.0 * offset)
-    v = x - y
     result = 1.0
     for j, beta in enumerate(weights):
         last = j == len(weights) - 1
