@@ -6,8 +6,9 @@ something to keep) with one 4096x4096 RGBA texture, i.e. the size of the study's
 
 Each operation runs --repeats times on a fresh copy; the table shows the median. The QEM
 comparison runs pymeshlab's two filters on the same welded mesh and the same target (the
-filter call alone, and our whole simplify() step including welding and reading back), and
-prints texture-aware / plain ratios.
+filter call alone, and our whole simplify() step including welding and reading back),
+alternating the two so they share the machine's load, and prints the median of the
+per-pair texture-aware / plain ratios.
 
     python bench/distort.py [--repeats 3] [--points 250000] [--texture 4096]
 """
@@ -15,6 +16,7 @@ prints texture-aware / plain ratios.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -62,6 +64,7 @@ def main() -> None:
                                          "<bench>/albedo.png")
     mesh = model.meshes[0]
     points = len(np.unique(mesh.positions, axis=0))
+    print(f"load average at the start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"mesh: {points} points ({len(mesh.positions)} after UV split), {len(mesh.faces)} "
           f"triangles, texture {args.texture}x{args.texture}; median of {args.repeats}")
 
@@ -81,34 +84,37 @@ def main() -> None:
     removed = int(round(args.fraction * points))
     target = len(mesh.faces) - 2 * removed
 
-    def filter_only(texture_aware: bool) -> Callable[[], object]:
-        def run() -> None:
-            ms = _mesh_set(mesh, texture_aware)
-            t0 = time.perf_counter()
-            params = dict(MESHLAB_PARAMETERS)
-            if texture_aware:
-                ms.meshing_decimation_quadric_edge_collapse_with_texture(
-                    targetfacenum=target, **params)
-            else:
-                params.pop("extratcoordw")
-                ms.meshing_decimation_quadric_edge_collapse(targetfacenum=target, **params)
-            run.filter_times.append(time.perf_counter() - t0)  # type: ignore[attr-defined]
-        run.filter_times = []  # type: ignore[attr-defined]
-        return run
+    def filter_once(texture_aware: bool) -> float:
+        ms = _mesh_set(mesh, texture_aware)
+        params = dict(MESHLAB_PARAMETERS)
+        t0 = time.perf_counter()
+        if texture_aware:
+            ms.meshing_decimation_quadric_edge_collapse_with_texture(
+                targetfacenum=target, **params)
+        else:
+            params.pop("extratcoordw")
+            ms.meshing_decimation_quadric_edge_collapse(targetfacenum=target, **params)
+        return time.perf_counter() - t0
 
-    tex_run, plain_run = filter_only(True), filter_only(False)
-    timed(tex_run, args.repeats)
-    timed(plain_run, args.repeats)
-    f_tex = statistics.median(tex_run.filter_times)  # type: ignore[attr-defined]
-    f_plain = statistics.median(plain_run.filter_times)  # type: ignore[attr-defined]
-    rows.append(("QEM filter only, texture-aware", f_tex, tex_run.filter_times))
-    rows.append(("QEM filter only, plain", f_plain, plain_run.filter_times))
-    print(f"  {'QEM filter only, texture-aware':<44} {f_tex:8.3f} s")
-    print(f"  {'QEM filter only, plain':<44} {f_plain:8.3f} s")
-    s_tex = add(f"simplify {args.fraction:g} texture-aware (whole step)",
-                lambda: simplify(model, args.fraction))
-    s_plain = add(f"simplify {args.fraction:g} plain (whole step)",
-                  lambda: simplify(model, args.fraction, method="plain"))
+    def step_once(method: str) -> float:
+        t0 = time.perf_counter()
+        simplify(model, args.fraction, method=method)
+        return time.perf_counter() - t0
+
+    # The two decimations alternate (A B A B ...) so both see the same machine load, and
+    # the ratio is the median of the per-pair ratios.
+    pairs: dict[str, list[tuple[float, float]]] = {"filter": [], "step": []}
+    for _ in range(args.repeats):
+        pairs["filter"].append((filter_once(True), filter_once(False)))
+        pairs["step"].append((step_once("texture"), step_once("plain")))
+    ratios = {}
+    for kind, label in (("filter", "QEM filter only"), ("step", "simplify() whole step")):
+        tex = [a for a, _ in pairs[kind]]
+        plain = [b for _, b in pairs[kind]]
+        for name, times in ((f"{label}, texture-aware", tex), (f"{label}, plain", plain)):
+            rows.append((name, statistics.median(times), times))
+            print(f"  {name:<44} {statistics.median(times):8.3f} s", flush=True)
+        ratios[kind] = statistics.median(a / b for a, b in pairs[kind])
     add(f"jpeg quality 10 ({args.texture}^2)", lambda: jpeg(model, 10))
     add("subsample 0.1 bilinear (Pillow)", lambda: subsample(model, 0.1))
     add("subsample 0.1 bilinear-point", lambda: subsample(model, 0.1, filter="bilinear-point"))
@@ -122,9 +128,10 @@ def main() -> None:
     for name, med, all_times in rows:
         print(f"{name:<46}{med:10.3f}  " + " ".join(f"{t:.3f}" for t in all_times))
     print()
-    print(f"texture-aware / plain QEM, filter only : {f_tex / f_plain:5.2f}x")
-    print(f"texture-aware / plain QEM, whole step  : {s_tex / s_plain:5.2f}x")
-
+    print(f"texture-aware / plain QEM, filter only : {ratios['filter']:5.2f}x "
+          "(median of per-pair ratios)")
+    print(f"texture-aware / plain QEM, whole step  : {ratios['step']:5.2f}x")
+    print(f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 if __name__ == "__main__":
     main()

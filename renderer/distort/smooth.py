@@ -21,25 +21,20 @@ def _edges(faces: np.ndarray, n: int) -> np.ndarray:
     return np.stack([keys // n, keys % n], axis=1)
 
 
-def _cotangent_pairs(points: np.ndarray, faces: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Directed pairs (i, j) with weight cot(angle opposite edge ij) / 2, one per corner.
+def _cotangents(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) cotangent of each triangle's angle at corner 0, 1, 2.
 
-    An interior edge gets two entries (one per adjacent triangle) which the averaging sums,
-    giving the usual (cot a + cot b) / 2.
+    cot = (u . v) / |u x v| and |u x v| is twice the area at every corner, so one cross
+    product per triangle serves all three.
     """
-    rows, cols, vals = [], [], []
-    for k in range(3):
-        a, b, c = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
-        u = points[b] - points[a]
-        v = points[c] - points[a]
-        cross = np.linalg.norm(np.cross(u, v), axis=1)
-        dot = np.einsum("ij,ij->i", u, v)
-        cot = np.where(cross > 1e-30, dot / np.maximum(cross, 1e-30), 0.0)
-        rows += [b, c]
-        cols += [c, b]
-        vals += [0.5 * cot, 0.5 * cot]
-    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    p0, p1, p2 = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    e01, e02, e12 = p1 - p0, p2 - p0, p2 - p1
+    area2 = np.linalg.norm(np.cross(e01, e02), axis=1)
+    dots = np.stack([np.einsum("ij,ij->i", e01, e02),
+                     -np.einsum("ij,ij->i", e01, e12),
+                     np.einsum("ij,ij->i", e02, e12)], axis=1)
+    safe = np.where(area2 > 1e-30, area2, 1.0)[:, None]
+    return np.where(area2[:, None] > 1e-30, dots / safe, 0.0)
 
 
 class _Smoother:
@@ -63,6 +58,17 @@ class _Smoother:
         self.uniform_rows = np.concatenate([rows[inner], self.border_rows])
         self.uniform_cols = np.concatenate([cols[inner], self.border_cols])
         self.uniform_den = np.bincount(self.uniform_rows, minlength=self.n).astype(np.float64)
+        # Cotangent pattern: the angle at corner k weighs the opposite edge, both directions;
+        # an interior edge gets one entry per adjacent triangle, which sum to
+        # (cot a + cot b) / 2. The pattern is fixed; only the weights change per step.
+        f = faces
+        rows = np.concatenate([f[:, 1], f[:, 2], f[:, 2], f[:, 0], f[:, 0], f[:, 1]])
+        cols = np.concatenate([f[:, 2], f[:, 1], f[:, 0], f[:, 2], f[:, 1], f[:, 0]])
+        self.cot_keep = ~self.on_border[rows]
+        self.cot_corner = np.repeat([0, 0, 1, 1, 2, 2], len(f))[self.cot_keep]
+        self.cot_face = np.tile(np.arange(len(f)), 6)[self.cot_keep]
+        self.cot_rows = np.concatenate([rows[self.cot_keep], self.border_rows])
+        self.cot_cols = np.concatenate([cols[self.cot_keep], self.border_cols])
         self.used = np.zeros(self.n, bool)
         self.used[faces.ravel()] = True
 
@@ -82,19 +88,18 @@ class _Smoother:
                                 self.uniform_den)
         if self.weights == "uniform":
             return uniform
-        rows, cols, w = _cotangent_pairs(points, self.faces)
+        cot = _cotangents(points, self.faces)
         # Obtuse triangles give negative cotangents; clipping at 0 keeps each step a
         # convex average, which cannot fold the surface.
-        keep = ~self.on_border[rows] & (w > 0)
-        rows = np.concatenate([rows[keep], self.border_rows])
-        cols = np.concatenate([cols[keep], self.border_cols])
-        w = np.concatenate([w[keep], np.ones(len(self.border_rows))])
+        w = np.concatenate([0.5 * np.maximum(cot[self.cot_face, self.cot_corner], 0.0),
+                            np.ones(len(self.border_rows))])
+        rows, cols = self.cot_rows, self.cot_cols
         den = np.bincount(rows, w, minlength=self.n)
-        cot = self._average(points, rows, cols, w, den)
+        result = self._average(points, rows, cols, w, den)
         # A vertex whose cotangents all clipped to zero falls back to uniform weights.
         fallback = den <= 0
-        cot[fallback] = uniform[fallback]
-        return cot
+        result[fallback] = uniform[fallback]
+        return result
 
     def step(self, points: np.ndarray, factor: float) -> np.ndarray:
         delta = self.average(points) - points
