@@ -8,12 +8,13 @@ creates its own GL context in a process that never inherited one through fork.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
@@ -96,11 +97,14 @@ class _DaskExecutor:
                                 f"({' '.join(str(exc).split()) or type(exc).__name__})") \
                 from None
         self._run = uuid.uuid4().hex[:8]
+        self._submitted: list[Any] = []
 
     def submit(self, spec: dict[str, Any]) -> Any:
         # pure=False and a unique key: a rerun must run again, not reuse a cached result.
-        return self.client.submit(execute_job, spec, key=f"{spec['id']}-{self._run}",
-                                  pure=False, retries=0)
+        future = self.client.submit(execute_job, spec, key=f"{spec['id']}-{self._run}",
+                                    pure=False, retries=0)
+        self._submitted.append(future)
+        return future
 
     def wait_any(self, futures: list[Any]) -> list[Any]:
         from distributed import wait as dask_wait
@@ -121,6 +125,9 @@ class _DaskExecutor:
                     "seconds": 0.0, "info": {}}
 
     def close(self, cancel: bool = False) -> None:
+        if cancel and self._submitted:
+            # Interrupted: take our queued and running jobs off the shared cluster.
+            self.client.cancel(self._submitted, force=True)
         self.client.close()
 
 
@@ -310,15 +317,16 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
         raise RendererError(f"{plan.out_dir}: output exists and is not a folder")
     check_writable_dir(plan.out_dir)
     plan.out_dir.mkdir(parents=True, exist_ok=True)
-    executor: Any = _DaskExecutor(scheduler) if scheduler else \
-        _LocalExecutor(workers or default_workers())
-    cancelled = True
-    try:
-        with Progress(len(plan.jobs), "study", enabled=progress) as bar:
-            record = _execute(plan, executor, bar, on_event)
-        cancelled = False
-    finally:
-        executor.close(cancel=cancelled)
+    with _study_lock(plan.out_dir):
+        executor: Any = _DaskExecutor(scheduler) if scheduler else \
+            _LocalExecutor(workers or default_workers())
+        cancelled = True
+        try:
+            with Progress(len(plan.jobs), "study", enabled=progress) as bar:
+                record = _execute(plan, executor, bar, on_event)
+            cancelled = False
+        finally:
+            executor.close(cancel=cancelled)
     jobs = [record[jid] for jid in plan.jobs]
     counts = {s: sum(j["status"] == s for j in jobs)
               for s in ("done", "skipped", "failed", "blocked")}
@@ -327,6 +335,25 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
     return {**summary, "jobs": jobs, "counts": counts, "rows": rows,
             "results": {"csv": str(csv_path), "json": str(json_path)},
             "ok": counts["failed"] == 0 and counts["blocked"] == 0}
+
+
+@contextlib.contextmanager
+def _study_lock(out_dir: Path) -> Iterator[None]:
+    """One run per study folder: two runs would race on the same outputs and ledger."""
+    import fcntl
+
+    path = out_dir / "jobs" / ".lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise RendererError(f"{out_dir}: another run-study is working in this folder") \
+                from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def format_summary(result: dict[str, Any]) -> str:

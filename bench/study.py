@@ -1,0 +1,140 @@
+"""Study throughput: jobs per hour on the local process pool vs a 2-worker Dask LocalCluster.
+
+The study is generated here so the figures say what they measured: the project's demo model
+(torus knot on a pedestal, 4 materials, ~92k faces, 1024^2 and NPOT textures) with five
+distortions (quantize 8, smooth 5, jpeg 20, subsample 0.5, and quantize 8 + jpeg 20), both
+modes, all three metrics, at --width x --height, --duration s, --fps: 5 distort + 2
+reference + 10 distorted renders + 2 score jobs = 19 jobs per run.
+
+Each repeat runs the whole study from an empty folder on both executors, alternating which
+goes first (the machine is noisy); the table shows medians. The cluster is started once,
+outside the timings, as a user would start `dask scheduler` / `dask worker` before
+`run-study --scheduler`; its start-up time is printed separately. Also timed: a rerun with
+every job up to date (the cost of resuming), and the results tables are checked equal.
+
+    python bench/study.py [--repeats 3] [--workers 2] [--width 480 --height 270]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from renderer.demo import write_demo_model  # noqa: E402
+from renderer.study import run_study  # noqa: E402
+
+MANIFEST = """\
+modes = ["shaded", "albedo"]
+metrics = ["psnr", "msssim", "dct"]
+[render]
+width = {width}
+height = {height}
+duration = {duration}
+fps = {fps}
+[[model]]
+name = "demo"
+path = "{model}"
+[[distortion]]
+name = "Q"
+quantize = 8
+[[distortion]]
+name = "L"
+smooth = 5
+[[distortion]]
+name = "J"
+jpeg = 20
+[[distortion]]
+name = "Su"
+subsample = 0.5
+[[distortion]]
+name = "Q+J"
+quantize = 8
+jpeg = 20
+"""
+
+
+def timed_run(manifest: Path, out: Path, **options: object) -> tuple[float, dict]:
+    shutil.rmtree(out, ignore_errors=True)
+    start = time.perf_counter()
+    result = run_study(manifest, out, progress=False, **options)
+    seconds = time.perf_counter() - start
+    if not result["ok"]:
+        bad = [j for j in result["jobs"] if j["status"] in ("failed", "blocked")]
+        raise SystemExit(f"study failed: {bad[0]['id']}: {bad[0]['error']}")
+    return seconds, result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--width", type=int, default=480)
+    parser.add_argument("--height", type=int, default=270)
+    parser.add_argument("--duration", type=float, default=2.0)
+    parser.add_argument("--fps", type=float, default=15.0)
+    args = parser.parse_args()
+
+    from distributed import LocalCluster
+
+    with tempfile.TemporaryDirectory(prefix="bench_study_") as tmp_name:
+        tmp = Path(tmp_name)
+        model = write_demo_model(tmp / "demo")
+        manifest = tmp / "study.toml"
+        manifest.write_text(MANIFEST.format(width=args.width, height=args.height,
+                                            duration=args.duration, fps=args.fps,
+                                            model=model.as_posix()))
+        start = time.perf_counter()
+        cluster = LocalCluster(n_workers=args.workers, processes=True, threads_per_worker=1,
+                               dashboard_address=None)
+        cluster_start = time.perf_counter() - start
+        local_times, dask_times, resume_times = [], [], []
+        jobs = 0
+        try:
+            for repeat in range(args.repeats):
+                order = ("local", "dask") if repeat % 2 == 0 else ("dask", "local")
+                for which in order:
+                    if which == "local":
+                        seconds, local = timed_run(manifest, tmp / "local",
+                                                   workers=args.workers)
+                        local_times.append(seconds)
+                        start = time.perf_counter()
+                        again = run_study(manifest, tmp / "local", workers=args.workers,
+                                          progress=False)
+                        resume_times.append(time.perf_counter() - start)
+                        assert again["counts"]["skipped"] == len(again["jobs"])
+                    else:
+                        seconds, remote = timed_run(manifest, tmp / "dask",
+                                                    scheduler=cluster.scheduler_address)
+                        dask_times.append(seconds)
+                jobs = len(local["jobs"])
+                same = json.dumps(local["rows"]) == json.dumps(remote["rows"])
+                print(f"repeat {repeat + 1}: local {local_times[-1]:.1f} s, dask "
+                      f"{dask_times[-1]:.1f} s, tables equal: {same}", file=sys.stderr)
+        finally:
+            cluster.close()
+
+    local_s = statistics.median(local_times)
+    dask_s = statistics.median(dask_times)
+    resume_s = statistics.median(resume_times)
+    print(f"study: 1 model (demo, ~92k faces), 5 distortions, 2 modes, {args.width}x"
+          f"{args.height}, {args.duration:g} s at {args.fps:g} fps: {jobs} jobs; "
+          f"{os.cpu_count()} cores, {args.workers} workers; median of {args.repeats}")
+    print(f"{'executor':<28}{'seconds':>10}{'jobs/hour':>12}")
+    print(f"{'local process pool':<28}{local_s:>10.1f}{jobs / local_s * 3600:>12.0f}")
+    print(f"{'Dask LocalCluster':<28}{dask_s:>10.1f}{jobs / dask_s * 3600:>12.0f}")
+    print(f"overhead ratio (Dask time / local time): {dask_s / local_s:.2f}")
+    print(f"Dask LocalCluster start-up (not in the figures above): {cluster_start:.1f} s")
+    print(f"rerun with every job up to date: {resume_s:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
