@@ -585,10 +585,10 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
 
     began = time.perf_counter()
     quick = args.quick
-    blocks = args.blocks or (3 if quick else 5)
-    timed = args.frames or (2 if quick else 6)
-    # Small assets render fast: more frames per block costs little and steadies the figure.
-    timed_small = args.frames or (6 if quick else 20)
+    blocks = args.blocks or (3 if quick else 4)
+    timed = args.frames or (2 if quick else 5)
+    # Small assets render faster: a few more frames per block steady the figure cheaply.
+    timed_small = args.frames or (3 if quick else 8)
     gl = create_context("egl")
     machine = machine_description()
     machine.update(gl_renderer=gl.renderer, gl_version=gl.version, gl_backend=gl.backend,
