@@ -137,6 +137,8 @@ BAD_MANIFESTS = [
      ["sets no distortion"]),
     ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "x"\njpeg = = 3\n', 6,
      ["not valid TOML"]),
+    ('scene = "guo2061"\n[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\n'
+     'name = "J"\njpeg = 3\n', 1, ["unknown scene 'guo2061'"]),
     ('[[model]]\nname = "a/b"\npath = "a.obj"\n[[distortion]]\nname = "J"\njpeg = 3\n', 2,
      ["name 'a/b'"]),
 ]
@@ -388,3 +390,47 @@ def test_example_manifest_plans_against_shared_assets(tmp_path: Path) -> None:
     manifest = load_manifest(example)
     assert manifest.models[0].path.resolve() == (SHARED / "assets/bob/bob_tri.obj").resolve()
     assert len(result["jobs"]) == 6 + 2 + 12 + 2
+
+
+def test_bad_worker_counts_are_usage_errors(tmp_path: Path, capsys) -> None:
+    write_sphere(tmp_path / "assets")
+    manifest = write_manifest(tmp_path, TINY.format(render=RENDER, bits=6))
+    from cli import main_study
+
+    for bad, words in (("0", "positive"), ("two", "integer")):
+        with pytest.raises(SystemExit) as code:
+            main_study([str(manifest), "-o", str(tmp_path / "out"), "--workers", bad])
+        assert code.value.code == 2
+        assert words in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="../shared (real test models) is absent")
+def test_shared_spot_with_texture_override(tmp_path: Path) -> None:
+    # spot's OBJ has no mtllib: the manifest's texture = ... must reach distort and render.
+    spot = SHARED / "assets" / "spot"
+    manifest = write_manifest(tmp_path, f"""\
+        modes = ["albedo"]
+        metrics = ["psnr"]
+        [render]
+        width = 64
+        height = 36
+        duration = 0.5
+        fps = 4
+        [[model]]
+        name = "spot"
+        path = "{spot / 'spot_triangulated.obj'}"
+        texture = "{spot / 'spot_texture.png'}"
+        [[distortion]]
+        name = "J1+Q"
+        jpeg = 10
+        quantize = 7
+        """)
+    result = run_study(manifest, tmp_path / "out", workers=2, progress=False)
+    assert result["ok"], [j["error"] for j in result["jobs"] if j["error"]]
+    (row,) = result["rows"]
+    assert 15 < row["psnr"] < 100
+    record = json.loads((tmp_path / "out/models/spot/J1+Q/distortion.json").read_text())
+    assert all(t["file"].endswith(".jpg") for t in record["output"]["textures"])
+    ref = json.loads((tmp_path / "out" / row["reference"]).with_suffix(".json").read_text())
+    assert ref["model"]["textures"], "the reference rendered without its texture"

@@ -382,6 +382,13 @@ def parse_manifest(text: str, path: str | Path = "manifest.toml") -> Manifest:
         if not candidate.is_file():
             raise parser.fail(f"scene file {candidate} not found", "", 0, "scene")
         scene = candidate
+    else:
+        from ..resources import scene_preset_names, scene_preset_path
+
+        if not scene_preset_path(scene_value).is_file():
+            raise parser.fail(f"unknown scene {scene_value!r} (presets: "
+                              f"{', '.join(scene_preset_names())}; or a .toml path)",
+                              "", 0, "scene")
     modes = parser.string_list(data.get("modes", list(MODES)), "modes", "", 0,
                                "the manifest", MODES)
     metrics = parser.string_list(data.get("metrics", list(METRICS)), "metrics", "", 0,

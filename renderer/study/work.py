@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -26,8 +27,18 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"
 
 
+# A Dask worker started with --nthreads > 1 would run jobs in threads of one process; GL
+# contexts and the encoders' pipes are only known to be safe one job per process at a time.
+_ONE_JOB_PER_PROCESS = threading.Lock()
+
+
 def execute_job(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one job of the study; return {"ok", "error", "seconds", "info"}."""
+    with _ONE_JOB_PER_PROCESS:
+        return _execute(spec)
+
+
+def _execute(spec: dict[str, Any]) -> dict[str, Any]:
     start = time.perf_counter()
     ledger = Path(spec["ledger"])
     try:
