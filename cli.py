@@ -309,7 +309,8 @@ def main_study(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true",
                         help="list the jobs and whether they are up to date, run nothing")
     parser.add_argument("-q", "--quiet", action="store_true",
-                        help="no progress bar and no per-job lines")
+                        help="no progress bar, no warnings (failures and the summary still "
+                        "print)")
     args = parser.parse_args(argv)
 
     def body() -> int:
@@ -322,10 +323,14 @@ def main_study(argv: Sequence[str] | None = None) -> int:
             except ValueError:
                 raise UsageError(f"--workers {args.workers}: expected an integer") from None
 
+        # Over a progress bar, a message first clears the bar's line.
+        clear = "\r\033[K" if sys.stderr.isatty() else ""
+
         def report(job: object, entry: dict) -> None:
             if entry["status"] == "failed":
                 # Shown as it happens, so a long run does not hide a failure until the end.
-                sys.stderr.write(f"\r{parser.prog}: {entry['id']} failed: {entry['error']}\n")
+                sys.stderr.write(f"{clear}{parser.prog}: {entry['id']} failed: "
+                                 f"{entry['error']}\n")
 
         result = run_study(args.manifest, args.output, scheduler=args.scheduler,
                            workers=workers, dry_run=args.dry_run,

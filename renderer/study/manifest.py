@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -187,8 +188,9 @@ class _Parser:
         return tuple(value)
 
     def resolve(self, text: str) -> Path:
+        # Absolute: jobs may run in processes (Dask workers) with another working folder.
         path = Path(text).expanduser()
-        return path if path.is_absolute() else (self.path.parent / path)
+        return path if path.is_absolute() else Path(os.path.abspath(self.path.parent / path))
 
     def name(self, data: dict[str, Any], table: str, index: int, seen: set[str]) -> str:
         where = self.where(table, data)
