@@ -137,6 +137,11 @@ BAD_MANIFESTS = [
      ["sets no distortion"]),
     ('[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\nname = "x"\njpeg = = 3\n', 6,
      ["not valid TOML"]),
+    ('[render]\nwidth = 480\n[render.light]\nslant = 22\nslnt = 3\n[[model]]\nname = "a"\n'
+     'path = "a.obj"\n[[distortion]]\nname = "J"\njpeg = 14\n', 5,
+     ["unknown key 'slnt' in [render.light]"]),
+    ('[render]\nfps = "fast"\n[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\n'
+     'name = "J"\njpeg = 14\n', 2, ["fps = 'fast'", "expected a number"]),
     ('scene = "guo2061"\n[[model]]\nname = "a"\npath = "a.obj"\n[[distortion]]\n'
      'name = "J"\njpeg = 3\n', 1, ["unknown scene 'guo2061'"]),
     ('[[model]]\nname = "a/b"\npath = "a.obj"\n[[distortion]]\nname = "J"\njpeg = 3\n', 2,
@@ -193,6 +198,15 @@ def test_manifest_paths_presets_and_compounds(tmp_path: Path) -> None:
     assert manifest.distortions[1].models == ("bob",)
     assert manifest.scene_overrides == {"light_slant": 22}
     assert manifest.modes == ("shaded", "albedo")
+
+
+def test_relative_manifest_paths_become_absolute(tmp_path: Path, monkeypatch) -> None:
+    # Jobs may run where the working folder differs (Dask workers): paths are absolute.
+    (tmp_path / "sub").mkdir()
+    monkeypatch.chdir(tmp_path)
+    manifest = parse_manifest('[[model]]\nname = "a"\npath = "../m/a.obj"\n[[distortion]]\n'
+                              'name = "J"\njpeg = 14\n', Path("sub/m.toml"))
+    assert manifest.models[0].path == tmp_path / "m" / "a.obj"
 
 
 # --- keys ------------------------------------------------------------------------------------
