@@ -24,13 +24,13 @@ def test_wheel_renders_outside_the_checkout(tmp_path):
         "from renderer.turntable import turntable_frames\n"
         "from renderer.model import Model, Mesh, Material\n"
         "from pathlib import Path\n"
-        "assert renderer.__file__.startswith(%r), renderer.__file__\n"
+        f"assert renderer.__file__.startswith({str(target)!r}), renderer.__file__\n"
         "m = Model(Path('t.obj'), [Mesh(np.array([[0,0,0],[1,0,0],[0,1,0]], 'f4'),"
         " np.array([[0,1,2]], 'u4'), 0)], [Material('a')])\n"
         "f = next(iter(turntable_frames(m, 'albedo', width=32, height=32, duration=0.1,"
         " fps=10)))\n"
         "assert f.shape == (32, 32, 3) and (f != 128).any()\n"
-        "print('ok')\n" % str(target)
+        "print('ok')\n"
     )
     # -I would drop PYTHONPATH; -s and -P keep the checkout and user site out instead.
     env = {"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"}
