@@ -397,6 +397,20 @@ def test_unreachable_scheduler_is_one_line_error(tmp_path: Path, monkeypatch) ->
         run_study(manifest, tmp_path / "out", scheduler="tcp://127.0.0.1:1")
 
 
+def test_scheduler_without_workers_is_an_error(tmp_path: Path, monkeypatch) -> None:
+    distributed = pytest.importorskip("distributed")
+    from renderer.errors import RendererError
+    from renderer.study import runner
+
+    monkeypatch.setattr(runner, "WORKER_TIMEOUT", "2s")
+    write_sphere(tmp_path / "assets")
+    manifest = write_manifest(tmp_path, TINY.format(render=RENDER, bits=6))
+    with distributed.LocalCluster(n_workers=0, processes=True,
+                                  dashboard_address=None) as cluster:
+        with pytest.raises(RendererError, match="no Dask worker joined"):
+            run_study(manifest, tmp_path / "out", scheduler=cluster.scheduler_address)
+
+
 @pytest.mark.skipif(not SHARED.is_dir(), reason="../shared (real test models) is absent")
 def test_example_manifest_plans_against_shared_assets(tmp_path: Path) -> None:
     example = REPO / "docs" / "examples" / "bob_small.toml"

@@ -29,6 +29,7 @@ from .work import execute_job
 
 # How long to wait for a Dask scheduler to answer before giving up.
 CONNECT_TIMEOUT = "20s"
+WORKER_TIMEOUT = "60s"
 COLUMNS = ("model", "distortion", "mode", "psnr", "msssim", "dct", "reference", "distorted",
            "frames", "status", "error")
 
@@ -96,6 +97,14 @@ class _DaskExecutor:
             raise RendererError(f"{address}: cannot reach the Dask scheduler "
                                 f"({' '.join(str(exc).split()) or type(exc).__name__})") \
                 from None
+        try:
+            # Jobs sent to a scheduler without workers would wait forever, silently.
+            self.client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
+        except (TimeoutError, OSError) as exc:
+            self.client.close()
+            raise RendererError(f"{address}: no Dask worker joined the scheduler within "
+                                f"{WORKER_TIMEOUT} ({type(exc).__name__}); start some with "
+                                f"'dask worker {address} --nthreads 1'") from None
         self._run = uuid.uuid4().hex[:8]
         self._submitted: list[Any] = []
 
