@@ -462,3 +462,37 @@ def test_shared_spot_with_texture_override(tmp_path: Path) -> None:
     assert all(t["file"].endswith(".jpg") for t in record["output"]["textures"])
     ref = json.loads((tmp_path / "out" / row["reference"]).with_suffix(".json").read_text())
     assert ref["model"]["textures"], "the reference rendered without its texture"
+
+
+def test_full_study_example_uses_each_models_table_ii_row(tmp_path: Path) -> None:
+    from renderer.distort.presets import preset
+
+    example = REPO / "docs" / "examples" / "guo2016.toml"
+    manifest = load_manifest(example)
+    assert [m.name for m in manifest.models] == ["squirrel", "hulk", "statue", "sportcar",
+                                                 "dwarf"]
+    assert len(manifest.distortions) == 20
+    for dist in manifest.distortions:
+        for model in manifest.models:
+            assert manifest.options_for(dist, model.name) == preset(f"{model.name}:{dist.name}")
+    # The study's size: 5 x 20 distortions, 5 x 2 references, 200 distorted clips, 10 scores.
+    result = run_study(example, tmp_path / "out", dry_run=True)
+    assert len(result["jobs"]) == 100 + 10 + 200 + 10
+    assert not (tmp_path / "out").exists()
+
+
+def test_bare_preset_ids_need_a_table_ii_model(tmp_path: Path) -> None:
+    body = ('[[model]]\nname = "duck"\npath = "a.obj"\n{extra}[[distortion]]\nname = "Q3"\n'
+            'preset = ["Q3", "J1"]\n')
+    path = write_manifest(tmp_path, body.format(extra=""))
+    with pytest.raises(ManifestError, match=r"study\.toml:6: .*'duck' is not a Table II model"):
+        load_manifest(path)
+    path = write_manifest(tmp_path, body.format(extra='preset_model = "hulk"\n'))
+    from renderer.distort.presets import preset
+
+    manifest = load_manifest(path)
+    assert manifest.options_for(manifest.distortions[0], "duck") == {
+        **preset("hulk:Q3"), **preset("hulk:J1")}
+    path = write_manifest(tmp_path, body.format(extra='preset_model = "hulc"\n'))
+    with pytest.raises(ManifestError, match=r"study\.toml:4: preset_model .*'hulc'"):
+        load_manifest(path)

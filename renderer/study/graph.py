@@ -200,9 +200,11 @@ def build_plan(manifest: Manifest, out_dir: Path) -> Plan:
                 spec={"model": str(model.path),
                       "texture": str(model.texture) if model.texture else None,
                       "allow_missing_textures": model.allow_missing_textures,
-                      "options": dict(dist.options), "out_dir": str(out)},
+                      "options": manifest.options_for(dist, model.name),
+                      "out_dir": str(out)},
                 base={"stage": "distort", "version": __version__, "inputs": inputs,
-                      "options": dist.options, "stem": distorted_name,
+                      "options": manifest.options_for(dist, model.name),
+                      "stem": distorted_name,
                       "allow_missing_textures": model.allow_missing_textures},
                 outputs=[out / distorted_name, out / "distortion.json"],
                 model=model.name, distortion=dist.name)

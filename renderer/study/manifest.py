@@ -13,6 +13,7 @@ import numbers
 import os
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from ..errors import UsageError
 MODES = ("shaded", "albedo")
 METRICS = ("psnr", "msssim", "dct")
 TOP_KEYS = {"scene", "modes", "metrics", "render", "model", "distortion"}
-MODEL_KEYS = {"name", "path", "up", "texture", "allow_missing_textures"}
+MODEL_KEYS = {"name", "path", "up", "texture", "allow_missing_textures", "preset_model"}
 # Scene fields a study may override (renderer/scene.py), light fields as light_<name>,
 # and the encoder settings of render-turntable.
 SCENE_KEYS = {"width", "height", "duration", "fps", "degrees", "up", "background", "fov_y",
@@ -57,14 +58,16 @@ class ModelEntry:
     up: str | None = None
     texture: Path | None = None
     allow_missing_textures: bool = False
+    preset_model: str | None = None   # the Table II row for bare preset IDs
 
 
 @dataclass(frozen=True)
 class DistortionEntry:
     name: str
-    options: dict[str, Any]        # renderer.distort keyword arguments, presets resolved
+    options: dict[str, Any]        # renderer.distort keyword arguments, MODEL:ID resolved
     models: tuple[str, ...] | None = None
     preset: tuple[str, ...] = ()
+    per_model: dict[str, dict[str, Any]] = field(default_factory=dict)  # bare IDs resolved
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,11 @@ class Manifest:
 
     def distortions_for(self, model: str) -> list[DistortionEntry]:
         return [d for d in self.distortions if d.models is None or model in d.models]
+
+    @staticmethod
+    def options_for(distortion: DistortionEntry, model: str) -> dict[str, Any]:
+        """renderer.distort options of ``distortion`` applied to ``model``."""
+        return dict(distortion.per_model.get(model, distortion.options))
 
 
 # --- locating lines --------------------------------------------------------------------------
@@ -278,9 +286,17 @@ class _Parser:
         if not isinstance(allow, bool):
             raise self.fail(f"allow_missing_textures in {where} must be true or false",
                             "model", index, "allow_missing_textures")
+        preset_model = self.string(data, "preset_model", "model", index, where)
+        if preset_model is not None:
+            from ..distort.presets import presets as table
+
+            if preset_model.lower() not in {r.lower() for r in table()}:
+                raise self.fail(f"preset_model in {where}: {preset_model!r} is not a Table II "
+                                f"model ({', '.join(table())})", "model", index,
+                                "preset_model")
         assert path is not None
         return ModelEntry(name, self.resolve(path), up,
-                          self.resolve(texture) if texture else None, allow)
+                          self.resolve(texture) if texture else None, allow, preset_model)
 
     def operation(self, op: str, value: Any, where: str, index: int, key: str) -> Any:
         def bad(what: str) -> ManifestError:
@@ -311,46 +327,6 @@ class _Parser:
         name = self.name(data, "distortion", index, seen)
         where = self.where("distortion", data)
         self.unknown_keys(data, DISTORTION_KEYS, "distortion", index, where)
-        options: dict[str, Any] = {}
-        presets: tuple[str, ...] = ()
-        if "preset" in data:
-            presets = self.string_list(data["preset"], "preset", "distortion", index, where)
-            from ..distort.presets import preset as lookup_preset
-
-            for preset in presets:
-                try:
-                    values = lookup_preset(preset)
-                except UsageError as exc:
-                    raise self.fail(f"{where}: {exc}", "distortion", index, "preset") from None
-                for op, value in values.items():
-                    if op in options:
-                        raise self.fail(f"{where}: presets set {op} twice", "distortion",
-                                        index, "preset")
-                    options[op] = value
-        for op in OPERATIONS:
-            if op in data:
-                if op in options:
-                    raise self.fail(f"{where}: {op} is set both by a preset and here",
-                                    "distortion", index, op)
-                options[op] = self.operation(op, data[op], where, index, op)
-        if not any(op in options for op in OPERATIONS):
-            raise self.fail(f"{where} sets no distortion (give one or more of "
-                            f"{', '.join(OPERATIONS)}, or preset = \"MODEL:ID\")",
-                            "distortion", index)
-        for key, choices in DISTORT_OPTIONS.items():
-            if key in data:
-                if data[key] not in choices:
-                    raise self.fail(f"{key} in {where} must be one of {', '.join(choices)}, "
-                                    f"not {data[key]!r}", "distortion", index, key)
-                options[key] = data[key]
-        for key in DISTORT_NUMBERS:
-            if key in data:
-                value = data[key]
-                if isinstance(value, bool) or not isinstance(value, numbers.Real) or \
-                        not math.isfinite(value):
-                    raise self.fail(f"{key} in {where} must be a number, not {value!r}",
-                                    "distortion", index, key)
-                options[key] = float(value)
         restrict = None
         if "models" in data:
             restrict = self.string_list(data["models"], "models", "distortion", index, where)
@@ -358,7 +334,71 @@ class _Parser:
                 if model not in models:
                     raise self.fail(f"models in {where}: no [[model]] is named {model!r}",
                                     "distortion", index, "models")
-        return DistortionEntry(name, options, restrict, presets)
+        targets = [m for m in models.values() if restrict is None or m.name in restrict]
+        common: dict[str, Any] = {}
+        for op in OPERATIONS:
+            if op in data:
+                common[op] = self.operation(op, data[op], where, index, op)
+        for key, choices in DISTORT_OPTIONS.items():
+            if key in data:
+                if data[key] not in choices:
+                    raise self.fail(f"{key} in {where} must be one of {', '.join(choices)}, "
+                                    f"not {data[key]!r}", "distortion", index, key)
+                common[key] = data[key]
+        for key in DISTORT_NUMBERS:
+            if key in data:
+                value = data[key]
+                if isinstance(value, bool) or not isinstance(value, numbers.Real) or \
+                        not math.isfinite(value):
+                    raise self.fail(f"{key} in {where} must be a number, not {value!r}",
+                                    "distortion", index, key)
+                common[key] = float(value)
+        presets: tuple[str, ...] = ()
+        if "preset" in data:
+            presets = self.string_list(data["preset"], "preset", "distortion", index, where)
+        if not presets and not any(op in common for op in OPERATIONS):
+            raise self.fail(f"{where} sets no distortion (give one or more of "
+                            f"{', '.join(OPERATIONS)}, or preset = \"MODEL:ID\" or \"ID\")",
+                            "distortion", index)
+        # A qualified preset (squirrel:Q3) means the same values for every model; a bare ID
+        # (Q3) means each model's own Table II row, so one entry serves the whole study.
+        per_model = {m.name: self.with_presets(common, presets, m, where, index)
+                     for m in targets}
+        options = self.with_presets(common, [p for p in presets if ":" in p], None, where,
+                                    index)
+        return DistortionEntry(name, options, restrict, presets, per_model)
+
+    def with_presets(self, common: dict[str, Any], presets: Sequence[str],
+                     model: ModelEntry | None, where: str, index: int) -> dict[str, Any]:
+        from ..distort.presets import preset as lookup_preset
+        from ..distort.presets import presets as table
+
+        options = dict(common)
+        for name in presets:
+            if ":" not in name:
+                if model is None:
+                    continue
+                row = model.preset_model or model.name
+                rows = {r.lower(): r for r in table()}
+                if row.lower() not in rows:
+                    raise self.fail(
+                        f"preset {name!r} in {where} is a Table II ID but [[model]] "
+                        f"{model.name!r} is not a Table II model (set preset_model = one of "
+                        f"{', '.join(table())} in it, or write MODEL:ID)",
+                        "distortion", index, "preset")
+                qualified = f"{rows[row.lower()]}:{name}"
+            else:
+                qualified = name
+            try:
+                values = lookup_preset(qualified)
+            except UsageError as exc:
+                raise self.fail(f"{where}: {exc}", "distortion", index, "preset") from None
+            for op, value in values.items():
+                if op in options:
+                    raise self.fail(f"{where}: {op} is set twice (by preset {name!r} and "
+                                    f"another preset or key)", "distortion", index, "preset")
+                options[op] = value
+        return options
 
 
 def parse_manifest(text: str, path: str | Path = "manifest.toml") -> Manifest:
