@@ -496,3 +496,13 @@ def test_bare_preset_ids_need_a_table_ii_model(tmp_path: Path) -> None:
     path = write_manifest(tmp_path, body.format(extra='preset_model = "hulc"\n'))
     with pytest.raises(ManifestError, match=r"study\.toml:4: preset_model .*'hulc'"):
         load_manifest(path)
+
+
+def test_manifest_in_the_documentation_parses(tmp_path: Path) -> None:
+    import re
+
+    text = (REPO / "docs" / "study.md").read_text(encoding="utf-8")
+    block = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    manifest = parse_manifest(block, tmp_path / "study.toml")
+    assert [d.name for d in manifest.distortions] == ["Q8", "J2+Si1", "Q3-table", "Q3"]
+    assert manifest.options_for(manifest.distortions[3], "bob") == {"quantize": 8}
