@@ -505,4 +505,6 @@ def test_manifest_in_the_documentation_parses(tmp_path: Path) -> None:
     block = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
     manifest = parse_manifest(block, tmp_path / "study.toml")
     assert [d.name for d in manifest.distortions] == ["Q8", "J2+Si1", "Q3-table", "Q3"]
-    assert manifest.options_for(manifest.distortions[3], "bob") == {"quantize": 8}
+    from renderer.distort.presets import preset
+
+    assert manifest.options_for(manifest.distortions[3], "bob") == preset("squirrel:Q3")
