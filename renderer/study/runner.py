@@ -54,7 +54,9 @@ class _LocalExecutor:
 
             self._pool = ProcessPoolExecutor(max_workers=self.workers,
                                              mp_context=multiprocessing.get_context("spawn"))
-        return self._pool.submit(execute_job, spec)
+        future = self._pool.submit(execute_job, spec)
+        future.study_pool = self._pool  # type: ignore[attr-defined]
+        return future
 
     def wait_any(self, futures: list[Any]) -> list[Any]:
         done, _ = wait(futures, return_when=FIRST_COMPLETED)
@@ -68,10 +70,12 @@ class _LocalExecutor:
         except BrokenProcessPool:
             # A worker died (killed, crashed in a native library): every job in flight fails
             # with it and the next submission starts a fresh pool.
-            if self._pool is not None:
+            # Only the pool this future ran on is dead; a fresh one may already hold retries.
+            if self._pool is not None and getattr(future, "study_pool", None) is self._pool:
                 self._pool.shutdown(wait=False, cancel_futures=True)
                 self._pool = None
-            return {"ok": False, "error": "worker process died", "seconds": 0.0, "info": {}}
+            return {"ok": False, "error": "worker process died", "seconds": 0.0, "info": {},
+                    "retry": True}
         except Exception as exc:  # noqa: BLE001 - reported as this job's failure
             return {"ok": False, "error": f"worker: {type(exc).__name__}: {exc}".strip(),
                     "seconds": 0.0, "info": {}}
@@ -169,6 +173,7 @@ def _execute(plan: Plan, executor: Any, bar: Progress,
     keys: dict[str, str] = {}
     succeeded: set[str] = set()
     running: dict[Any, str] = {}
+    retried: set[str] = set()
 
     def finish(job: Job, status: str, error: str | None = None, seconds: float = 0.0,
                info: dict[str, Any] | None = None) -> None:
@@ -214,6 +219,12 @@ def _execute(plan: Plan, executor: Any, bar: Progress,
         for future in executor.wait_any(list(running)):
             job = jobs[running.pop(future)]
             result = executor.outcome(future)
+            if result.get("retry") and job.id not in retried:
+                # The pool cannot say whose job killed the worker, so every job in flight
+                # gets one more go in a fresh pool; one that kills it again fails.
+                retried.add(job.id)
+                running[executor.submit(job.spec)] = job.id
+                continue
             if result["ok"]:
                 finish(job, "done", seconds=result["seconds"], info=result["info"])
             else:
