@@ -55,10 +55,12 @@ def test_psnr_matches_ffmpeg_filter(real_pair: tuple[Path, Path], tmp_path: Path
     _ffmpeg("-i", str(dist), "-i", str(ref), "-lavfi",
             f"[0:v][1:v]psnr=stats_file={stats}", "-f", "null", "-")
     want = [float(m) for m in re.findall(r"psnr_y:([\d.]+)", stats.read_text())]
-    got = score_clips(ref, dist, metrics=["psnr"], progress=False)
-    per_frame = got["results"][0]["metrics"]["psnr"]["per_frame"]
-    assert len(want) == len(per_frame) == 8
-    np.testing.assert_allclose(per_frame, want, atol=0.01)
+    # PSNR alone, and PSNR sharing MS-SSIM's squared differences
+    for metrics in (["psnr"], ["psnr", "msssim"]):
+        got = score_clips(ref, dist, metrics=metrics, progress=False)
+        per_frame = got["results"][0]["metrics"]["psnr"]["per_frame"]
+        assert len(want) == len(per_frame) == 8
+        np.testing.assert_allclose(per_frame, want, atol=0.01)
 
 
 # --------------------------------------------------------------------------- MS-SSIM

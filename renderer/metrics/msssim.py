@@ -33,12 +33,14 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 
 WEIGHTS = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333)
 WINDOW = 11
 SIGMA = 1.5
 K1, K2, L = 0.01, 0.03, 255.0
-_BLOCK = 16  # fastest of 16..128 for 1080p on a Haswell-class core (bench)
+_BLOCK = 16  # output rows/columns per matmul block: fewest flops that BLAS still runs fast
+_STRIP = 48  # output rows per strip: ~12 maps of 48 x 1910 floats stay in L2/L3 cache
 
 
 def gaussian_1d(size: int = WINDOW, sigma: float = SIGMA) -> np.ndarray:
@@ -62,6 +64,7 @@ def min_size(scales: int = len(WEIGHTS), window: int = WINDOW) -> int:
 
 @functools.lru_cache(maxsize=8)
 def _band(block: int, taps: bytes) -> np.ndarray:
+    """(block, block + k - 1) matrix whose rows are the kernel shifted by one sample."""
     g = np.frombuffer(taps, dtype=np.float32)
     t = np.zeros((block, block + len(g) - 1), np.float32)
     for i in range(block):
@@ -69,22 +72,50 @@ def _band(block: int, taps: bytes) -> np.ndarray:
     return t
 
 
+def _filter_cols(x: np.ndarray, band: np.ndarray, out: np.ndarray) -> None:
+    """'valid' correlation along axis 1: out[:, c:c+B] = x[:, c:c+B+k-1] @ band.T for every
+    block of B output columns, as one batched matmul over strided views (no copies)."""
+    b, span = band.shape
+    h, w = x.shape
+    wo = w - span + b
+    nb = wo // b
+    it = x.itemsize
+    bt = band.T
+    if nb:
+        xv = as_strided(x, shape=(nb, h, span), strides=(b * it, x.strides[0], it))
+        ov = as_strided(out, shape=(nb, h, b), strides=(b * it, out.strides[0], it))
+        np.matmul(xv, bt, out=ov)
+    c = nb * b
+    if c < wo:
+        n = wo - c
+        np.matmul(x[:, c:], bt[:n + span - b, :n], out=out[:, c:])
+
+
+def _filter_rows(x: np.ndarray, band: np.ndarray, out: np.ndarray) -> None:
+    """'valid' correlation along axis 0, blocks of B output rows in one batched matmul."""
+    b, span = band.shape
+    h, w = x.shape
+    ho = h - span + b
+    nb = ho // b
+    if nb:
+        xv = as_strided(x, shape=(nb, span, w), strides=(b * x.strides[0], x.strides[0],
+                                                         x.itemsize))
+        np.matmul(band, xv, out=out[:nb * b].reshape(nb, b, w))
+    r = nb * b
+    if r < ho:
+        n = ho - r
+        np.matmul(band[:n, :n + span - b], x[r:], out=out[r:])
+
+
 def _valid_filter(x: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Separable 'valid' correlation of a 2-D float32 array with the 1-D kernel ``g``."""
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    band = _band(_BLOCK, np.asarray(g, np.float32).tobytes())
     k = len(g)
-    band = _band(_BLOCK, g.astype(np.float32).tobytes())
-    h, w = x.shape
-    ho, wo = h - k + 1, w - k + 1
-    # Columns: out[:, c:c+n] = x[:, c:c+n+k-1] @ band[:n, :n+k-1].T (a strided view, no copy).
-    tmp = np.empty((h, wo), np.float32)
-    bt = band.T
-    for c in range(0, wo, _BLOCK):
-        n = min(_BLOCK, wo - c)
-        np.matmul(x[:, c:c + n + k - 1], bt[:n + k - 1, :n], out=tmp[:, c:c + n])
-    out = np.empty((ho, wo), np.float32)
-    for r in range(0, ho, _BLOCK):
-        n = min(_BLOCK, ho - r)
-        np.matmul(band[:n, :n + k - 1], tmp[r:r + n + k - 1], out=out[r:r + n])
+    tmp = np.empty((x.shape[0], x.shape[1] - k + 1), np.float32)
+    _filter_cols(x, band, tmp)
+    out = np.empty((x.shape[0] - k + 1, tmp.shape[1]), np.float32)
+    _filter_rows(tmp, band, out)
     return out
 
 
@@ -104,7 +135,7 @@ def downsample(x: np.ndarray) -> np.ndarray:
 
 
 def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: float,
-                 offset: float, last: bool) -> float:
+                 offset: float, last: bool, want_sse: bool = False) -> tuple[float, float]:
     """Mean cs (or, at the last scale, mean ssim) from u = x + y - 2 offset, v = x - y.
 
     With sigma_u^2 = sigma_x^2 + sigma_y^2 + 2 sigma_xy and sigma_v^2 = sigma_x^2 +
@@ -112,32 +143,66 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
     (sigma_u^2 - sigma_v^2 + 2 C2) / (sigma_u^2 + sigma_v^2 + 2 C2), and with
     mu_u = mu_x + mu_y, mu_v = mu_x - mu_y the luminance term is
     (mu_u^2 - mu_v^2 + 2 C1) / (mu_u^2 + mu_v^2 + 2 C1).
+
+    The frame is processed in strips of output rows so that the dozen temporary maps stay
+    in cache. Also returns sum(v^2) (the SSE of x - y) when ``want_sse``.
     """
-    mu = _valid_filter(u, g)
-    mv = _valid_filter(v, g)
-    su = _valid_filter(u * u, g)
-    sv = _valid_filter(v * v, g)
-    mu2 = mu * mu
-    mv2 = np.multiply(mv, mv, out=mv)
-    su -= mu2  # sigma_u^2
-    sv -= mv2  # sigma_v^2
-    num = su - sv
-    num += np.float32(2.0 * c2)
-    su += sv
-    su += np.float32(2.0 * c2)
-    num /= su  # cs map
-    if not last:
-        return float(num.mean(dtype=np.float64))
-    # luminance: the true mu_u is mu + 2 offset; mu_v is offset-free
-    mu += np.float32(2.0 * offset)
-    np.multiply(mu, mu, out=mu2)
-    lum = mu2 - mv2
-    lum += np.float32(2.0 * c1)
-    mu2 += mv2
-    mu2 += np.float32(2.0 * c1)
-    lum /= mu2
-    lum *= num
-    return float(lum.mean(dtype=np.float64))
+    k = len(g)
+    band = _band(_BLOCK, g.tobytes())
+    h, w = u.shape
+    ho, wo = h - k + 1, w - k + 1
+    rows = min(_STRIP, ho)
+    span = rows + k - 1
+    f32 = np.float32
+    sq = np.empty((span, w), f32)
+    hbuf = [np.empty((span, wo), f32) for _ in range(4)]
+    mu, mv, su, sv, num = (np.empty((rows, wo), f32) for _ in range(5))
+    two_c1, two_c2, two_off = f32(2.0 * c1), f32(2.0 * c2), f32(2.0 * offset)
+    total = 0.0
+    sse = 0.0
+    for r0 in range(0, ho, rows):
+        n = min(rows, ho - r0)
+        m = n + k - 1
+        us, vs = u[r0:r0 + m], v[r0:r0 + m]
+        hu, hv, hu2, hv2 = (b[:m] for b in hbuf)
+        _filter_cols(us, band, hu)
+        _filter_cols(vs, band, hv)
+        np.multiply(us, us, out=sq[:m])
+        _filter_cols(sq[:m], band, hu2)
+        np.multiply(vs, vs, out=sq[:m])
+        if want_sse:  # rows r0..r0+n of v^2 belong to this strip only; the tail to the last
+            sse += float(sq[:n].sum(dtype=np.float64))
+            if r0 + n == ho:
+                sse += float(sq[n:m].sum(dtype=np.float64))
+        _filter_cols(sq[:m], band, hv2)
+        mu_, mv_, su_, sv_, num_ = (a[:n] for a in (mu, mv, su, sv, num))
+        _filter_rows(hu, band, mu_)
+        _filter_rows(hv, band, mv_)
+        _filter_rows(hu2, band, su_)
+        _filter_rows(hv2, band, sv_)
+        # sigma_u^2 = w*u^2 - mu_u^2, sigma_v^2 likewise (mu_u is offset by -2 offset: fine,
+        # variances do not depend on it)
+        np.multiply(mv_, mv_, out=mv_)
+        sv_ -= mv_
+        t = np.multiply(mu_, mu_, out=num_)
+        su_ -= t
+        np.subtract(su_, sv_, out=num_)
+        num_ += two_c2
+        su_ += sv_
+        su_ += two_c2
+        num_ /= su_  # cs map
+        if last:
+            # luminance term from the true mu_u = mu + 2 offset and mu_v (offset-free)
+            mu_ += two_off
+            np.multiply(mu_, mu_, out=mu_)
+            np.subtract(mu_, mv_, out=su_)
+            su_ += two_c1
+            mu_ += mv_
+            mu_ += two_c1
+            su_ /= mu_
+            num_ *= su_
+        total += float(num_.sum(dtype=np.float64))
+    return total / (ho * wo), sse
 
 
 def msssim(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
@@ -147,6 +212,16 @@ def msssim(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
 
     Raises ValueError when the short side is below ``min_size()`` (161 px by default).
     """
+    return msssim_and_sse(reference, distorted, weights=weights, window=window, sigma=sigma,
+                          k1=k1, k2=k2, peak=peak)[0]
+
+
+def msssim_and_sse(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
+                   window: int = WINDOW, sigma: float = SIGMA, k1: float = K1,
+                   k2: float = K2, peak: float = L,
+                   want_sse: bool = False) -> tuple[float, float]:
+    """MS-SSIM and, if ``want_sse``, the sum of squared differences (x - y)^2 computed on
+    the way (exact for 8-bit input: float32 holds the integer squares exactly)."""
     if reference.shape != distorted.shape or reference.ndim != 2:
         raise ValueError(f"frames must be equal 2-D shapes, got {reference.shape} and "
                          f"{distorted.shape}")
@@ -165,10 +240,12 @@ def msssim(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
     offset = 0.5 * float(u.mean(dtype=np.float64))
     u -= np.float32(2.0 * offset)
     result = 1.0
+    sse = 0.0
     for j, beta in enumerate(weights):
         last = j == len(weights) - 1
-        value = _scale_terms(u, v, g, c1, c2, offset, last)
+        value, part = _scale_terms(u, v, g, c1, c2, offset, last, want_sse and j == 0)
+        sse += part
         result *= max(value, 0.0) ** beta
         if not last:
             u, v = downsample(u), downsample(v)
-    return float(result)
+    return float(result), sse

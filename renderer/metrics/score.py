@@ -18,7 +18,7 @@ from ..progress import Progress
 from ..video import VideoInfo, iter_frames, probe
 from ._blas import single_threaded_blas
 from .dct import dct_from_jnd, jnd
-from .msssim import min_size, msssim
+from .msssim import min_size, msssim_and_sse
 from .psnr import PSNR_CAP_DB, mse, psnr_from_mse
 
 METRICS = ("psnr", "msssim", "dct")
@@ -89,12 +89,16 @@ def _frame_scores(ref: np.ndarray, dists: list[np.ndarray], metrics: Sequence[st
         for k, dist in enumerate(dists):
             dplane = dist if channel == "y" else dist[..., c]
             vals: dict[str, float] = {}
-            if "psnr" in metrics:
+            if "msssim" in metrics:
+                # MS-SSIM forms (x - y)^2 anyway: PSNR's sum comes for free
+                vals["msssim"], sse = msssim_and_sse(rplane, dplane,
+                                                     want_sse="psnr" in metrics)
+                m = sse / rplane.size
+            elif "psnr" in metrics:
                 m = mse(rplane, dplane)
+            if "psnr" in metrics:
                 vals["mse"] = m
                 vals["psnr"] = psnr_from_mse(m)
-            if "msssim" in metrics:
-                vals["msssim"] = msssim(rplane, dplane)
             if jnd_ref is not None:
                 vals["dct"] = dct_from_jnd(jnd_ref, jnd(dplane))
             per_plane[k].append(vals)
