@@ -298,14 +298,17 @@ def test_local_study_results(tiny_study: tuple[Path, Path, dict]) -> None:
 
 
 def test_rerun_skips_then_redoes_only_changed_jobs(tiny_study: tuple[Path, Path, dict],
-                                                   tmp_path: Path) -> None:
+                                                   tmp_path: Path, capsys) -> None:
     manifest, out, first = tiny_study
     # Work on a copy: the study folder is relocatable, and the fixture stays untouched.
     root = tmp_path / "copy"
     shutil.copytree(manifest.parent, root, ignore=shutil.ignore_patterns("out"))
     shutil.copytree(out, root / "out")
-    again = run_study(root / manifest.name, root / "out", workers=2, progress=False)
+    again = run_study(root / manifest.name, root / "out", workers=2, progress=True)
     assert again["counts"] == {"done": 0, "skipped": 10, "failed": 0, "blocked": 0}
+    # One bar for the study, with per-stage counts.
+    last = capsys.readouterr().err.rsplit("\r", 1)[-1]
+    assert "10/10" in last and "distort 2/2 render 6/6 score 2/2" in last
     assert again["rows"] == first["rows"]
 
     write_manifest(root, TINY.format(render=RENDER, bits=5))
