@@ -44,9 +44,11 @@ from renderer.metrics import score_clips
 t0 = time.perf_counter()
 r = score_clips({ref!r}, {dist!r}, metrics={metrics!r}, progress=False)
 dt = time.perf_counter() - t0
+me = resource.getrusage(resource.RUSAGE_SELF)
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)
 print(json.dumps({{"seconds": dt, "frames": r["results"][0]["frames"],
-    "self_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-    "child_kb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss,
+    "self_kb": me.ru_maxrss, "child_kb": kids.ru_maxrss,
+    "cpu": me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime,
     "means": {{k: v["mean"] for k, v in r["results"][0]["metrics"].items()}}}}))
 """
 
@@ -55,8 +57,9 @@ import json, resource, subprocess, sys, time
 t0 = time.perf_counter()
 subprocess.run({cmd!r}, check=True)
 dt = time.perf_counter() - t0
-print(json.dumps({{"seconds": dt, "self_kb": 0,
-    "child_kb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}}))
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({{"seconds": dt, "self_kb": 0, "child_kb": kids.ru_maxrss,
+    "cpu": kids.ru_utime + kids.ru_stime}}))
 """
 
 
@@ -121,26 +124,34 @@ def main() -> None:
     for pair in args.pairs.split(","):
         ref, dist = long_pair["ref"], long_pair[pair]
         times: dict[str, list[float]] = {"all": [], "psnr": [], "ffmpeg": []}
+        cpu: dict[str, list[float]] = {k: [] for k in times}
         rss: dict[str, dict] = {}
         for _ in range(args.repeats):
             for kind in times:
                 r = run_case(kind, ref, dist)
-                print(f"  {pair} {kind}: {r['seconds']:.1f} s", file=sys.stderr, flush=True)
+                print(f"  {pair} {kind}: {r['seconds']:.1f} s, cpu {r['cpu']:.1f} s",
+                      file=sys.stderr, flush=True)
                 times[kind].append(r["seconds"])
+                cpu[kind].append(r["cpu"])
                 rss[kind] = r
         if not args.no_vmaf:
-            times["vmaf"] = [run_case("vmaf", ref, dist)["seconds"]]
+            r = run_case("vmaf", ref, dist)
+            times["vmaf"], cpu["vmaf"] = [r["seconds"]], [r["cpu"]]
         fps = {k: n / statistics.median(v) for k, v in times.items()}
+        # frames per CPU-second: less sensitive to other load on the machine than wall time
+        fpc = {k: n / statistics.median(v) for k, v in cpu.items()}
         short = run_case("all", short_pair["ref"], short_pair[pair])
         print(f"\n## pair '{pair}' ({dist.name} vs {ref.name}); "
               f"scores: {json.dumps(rss['all']['means'])}")
-        print(f"{'case':34} {'frames/s':>9} {'vs psnr+ssim':>13} {'vs ms_ssim':>11}  runs (s)")
+        print(f"{'case':34} {'frames/s':>9} {'vs psnr+ssim':>13} {'vs ms_ssim':>11}"
+              f" {'frames/cpu-s':>13} {'vs psnr+ssim':>13}  runs (s)")
         names = {"all": "ours: psnr+msssim+dct", "psnr": "ours: psnr",
                  "ffmpeg": "ffmpeg psnr+ssim filters", "vmaf": "libvmaf float_ms_ssim"}
         for k, v in fps.items():
             vs_vmaf = f"{v / fps['vmaf']:.2f}x" if "vmaf" in fps else "-"
             runs = " ".join(f"{t:.1f}" for t in times[k])
-            print(f"{names[k]:34} {v:9.1f} {v / fps['ffmpeg']:12.2f}x {vs_vmaf:>11}  {runs}")
+            print(f"{names[k]:34} {v:9.1f} {v / fps['ffmpeg']:12.2f}x {vs_vmaf:>11}"
+                  f" {fpc[k]:13.1f} {fpc[k] / fpc['ffmpeg']:12.2f}x  {runs}")
         mb = 1024.0
         print(f"peak RSS, ours all metrics: {args.short} frames: python "
               f"{short['self_kb'] / mb:.0f} MB + largest ffmpeg {short['child_kb'] / mb:.0f} MB;"
@@ -150,6 +161,7 @@ def main() -> None:
         print(f"peak RSS, ffmpeg psnr+ssim (one process): {rss['ffmpeg']['child_kb'] / mb:.0f} MB")
         summary[pair] = {"fps": fps, "ratio_all": fps["all"] / fps["ffmpeg"],
                          "ratio_psnr": fps["psnr"] / fps["ffmpeg"]}
+        print(f"load average now {os.getloadavg()[0]:.2f}")
     print("\ntargets: all >= 0.4x, psnr >= 0.8x of ffmpeg psnr+ssim")
     for pair, s in summary.items():
         print(f"  {pair}: all {s['ratio_all']:.2f}x {'OK' if s['ratio_all'] >= 0.4 else 'MISS'},"
