@@ -613,3 +613,27 @@ def test_cotangent_weights_leave_a_flat_irregular_mesh_in_place():
     uni = smooth(model, 1, weights="uniform", lam=1.0)[0].meshes[0].positions
     assert np.abs(cot[interior] - pts[interior]).max() < 1e-5
     assert np.abs(uni[interior] - pts[interior]).max() > 0.02
+
+
+def test_simplify_keeps_a_point_two_materials_share_inside_one_of_them():
+    # Material 1 is a small fan touching the sphere (material 0) at one of its interior
+    # vertices only: no border protects that point, yet it must not move or vanish.
+    sphere = sphere_model(32, 16, materials=1)
+    mesh = sphere.meshes[0]
+    tip = mesh.positions[200].astype(np.float64)
+    out_dir = tip / np.linalg.norm(tip)
+    side = np.cross(out_dir, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    up = np.cross(out_dir, side)
+    ring = [tip + 0.3 * out_dir + 0.1 * (np.cos(a) * side + np.sin(a) * up)
+            for a in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
+    fan_pts = np.array([tip, *ring], np.float32)
+    fan_faces = np.array([[0, k, k % 6 + 1] for k in range(1, 7)], np.uint32)
+    fan = Mesh(fan_pts, fan_faces, 1, uvs=np.zeros((7, 2), np.float32))
+    model = replace(sphere, meshes=[mesh, fan],
+                    materials=[*sphere.materials, Material("fan")])
+    out, info = simplify(model, 0.5)
+    assert info["faces_held_at_shared_points"] == 6 + 6  # the tip's faces in both meshes
+    kept = set(map(tuple, out.meshes[0].positions.tolist()))
+    assert tuple(fan_pts[0].tolist()) in kept
+    assert tuple(fan_pts[0].tolist()) in set(map(tuple, out.meshes[1].positions.tolist()))

@@ -35,13 +35,16 @@ def _pymeshlab() -> Any:
     return pymeshlab
 
 
-def _mesh_set(mesh: Mesh, texture_aware: bool) -> Any:
+def _mesh_set(mesh: Mesh, texture_aware: bool, frozen_faces: np.ndarray | None = None) -> Any:
     """A MeshSet holding the mesh welded by position, with the UVs as per-corner wedges.
 
     The arrays go in directly: pymeshlab's own OBJ reader would replace textures it cannot
     resolve with a placeholder. Vertices split at UV seams are merged (exact duplicates
     only) so the collapse sees one connected surface whose seams are wedge discontinuities,
     which the texture-aware quadric keeps intact instead of tearing.
+
+    ``frozen_faces`` (bool per face) are left out of the selection, so their vertices stay
+    where they are when the decimation runs with ``selected=True``.
     """
     pymeshlab = _pymeshlab()
     kwargs: dict[str, Any] = {
@@ -50,12 +53,40 @@ def _mesh_set(mesh: Mesh, texture_aware: bool) -> Any:
     }
     if texture_aware:
         kwargs["v_tex_coords_matrix"] = np.asarray(mesh.uvs, np.float64)
+    if frozen_faces is not None:
+        kwargs["f_scalar_array"] = np.where(frozen_faces, 0.0, 1.0)
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(**kwargs))
     if texture_aware:
         ms.compute_texcoord_transfer_vertex_to_wedge()
     ms.meshing_merge_close_vertices(threshold=pymeshlab.PercentageValue(0.0))
+    if frozen_faces is not None:
+        ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
     return ms
+
+
+def _shared_interior_faces(model: Model) -> list[np.ndarray | None]:
+    """Per mesh, the faces touching a point that another mesh also uses, away from borders.
+
+    Such points (e.g. two materials meeting at a lone vertex, or coincident parts) are not
+    on the mesh's border, so preserveboundary would not hold them; collapsing them would
+    open a crack between the materials. None where a mesh has no such point.
+    """
+    if len(model.meshes) < 2:
+        return [None] * len(model.meshes)
+    points, maps = weld([m.positions for m in model.meshes])
+    owners = np.zeros(len(points), np.int64)
+    for idx in maps:
+        owners[np.unique(idx)] += 1
+    result: list[np.ndarray | None] = []
+    for mesh, idx in zip(model.meshes, maps, strict=True):
+        faces = idx[np.asarray(mesh.faces, np.int64)]
+        candidate = owners > 1
+        if len(faces):
+            candidate[boundary_edges(faces).ravel()] = False
+        touching = candidate[faces].any(axis=1) if len(faces) else np.zeros(0, bool)
+        result.append(touching if touching.any() else None)
+    return result
 
 
 def _allocate(removable: list[int], capacity: list[int], total: int) -> list[int]:
@@ -110,28 +141,33 @@ def simplify(model: Model, fraction: float, *, method: str = "texture") -> tuple
     is round((1 - fraction) * V) over the whole model. Each material's mesh is decimated on
     its own so every triangle keeps its material; the border of each mesh, which includes
     the seams between materials, is frozen (preserveboundary) so neighbouring materials
-    still meet exactly. An interior edge collapse removes one vertex and two triangles, so
-    removing R vertices from a mesh is asked of pymeshlab as targetfacenum = F - 2R.
+    still meet exactly; so are points another mesh shares away from the border (their
+    faces are left out of the selection). An interior edge collapse removes one vertex and
+    two triangles, so removing R vertices from a mesh is asked as targetfacenum = F - 2R.
     """
     texture_aware = method == "texture"
     meshes = list(model.meshes)
     sizes, capacity, sets = [], [], []
-    for mesh in meshes:
+    frozen_lists = _shared_interior_faces(model)
+    for mesh, frozen_faces in zip(meshes, frozen_lists, strict=True):
         aware = texture_aware and mesh.uvs is not None
         if not len(mesh.faces):
             sizes.append(0)
             capacity.append(0)
             sets.append(None)
             continue
-        ms = _mesh_set(mesh, aware)
+        ms = _mesh_set(mesh, aware, frozen_faces)
         cur = ms.current_mesh()
         faces = cur.face_matrix().astype(np.int64)
         frozen = np.unique(boundary_edges(faces)) if len(faces) else np.zeros(0, np.int64)
+        if frozen_faces is not None:
+            selected = cur.face_selection_array().astype(bool)
+            frozen = np.union1d(frozen, np.unique(faces[~selected]))
         n = int(cur.vertex_number())
         sizes.append(n)
         # Keep at least a tetrahedron's worth of free vertices: a collapse needs neighbours.
         capacity.append(max(0, n - len(frozen) - 4))
-        sets.append((ms, aware, n, int(cur.face_number())))
+        sets.append((ms, aware, n, int(cur.face_number()), frozen_faces is not None))
     before = len(weld([m.positions for m in meshes])[0])
     target = int(np.floor((1.0 - fraction) * before + 0.5))
     shares = _allocate(sizes, capacity, before - target)
@@ -141,9 +177,10 @@ def simplify(model: Model, fraction: float, *, method: str = "texture") -> tuple
         if entry is None:
             new_meshes.append(mesh)
             continue
-        ms, aware, _n, nfaces = entry
+        ms, aware, _n, nfaces, only_selected = entry
         if remove > 0:
             params = dict(MESHLAB_PARAMETERS)
+            params["selected"] = only_selected
             try:
                 if aware:
                     ms.meshing_decimation_quadric_edge_collapse_with_texture(
@@ -180,6 +217,8 @@ def simplify(model: Model, fraction: float, *, method: str = "texture") -> tuple
         "vertices_target": target,
         "vertices_after": after,
         "removed_fraction": 1.0 - after / before if before else 0.0,
+        "faces_held_at_shared_points": int(sum(int(f.sum()) for f in frozen_lists
+                                               if f is not None)),
     }
     if after > target + max(2, 0.01 * before):
         info["warning"] = (
