@@ -130,7 +130,7 @@ class ClipWriter:
     ``queue_frames`` frames are waiting. Without an exception, leaving the ``with`` block
     flushes, waits for ffmpeg, checks its exit status and renames the temporary output to
     ``path``; with one (KeyboardInterrupt included) ffmpeg is killed and nothing is left at
-    ``path``. Failures are RendererError naming ``path`` and ffmpeg's last stderr line.
+    ``path``. Failures are RendererError naming ``path`` and ffmpeg's error (its first line).
     """
 
     def __init__(self, path: Path, width: int, height: int, fps: float, codec: str = "h264",
