@@ -28,4 +28,7 @@ def scene_preset_path(name: str) -> Path:
 
 
 def scene_preset_names() -> list[str]:
-    return sorted(p.stem for p in _data_dir("scenes").glob("*.toml"))
+    # scenes/ also holds the distortion tables (``<study>_distortions.toml``), which are not
+    # rendering presets.
+    return sorted(p.stem for p in _data_dir("scenes").glob("*.toml")
+                  if not p.stem.endswith("_distortions"))
