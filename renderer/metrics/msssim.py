@@ -155,7 +155,7 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
     span = rows + k - 1
     f32 = np.float32
     sq = np.empty((span, w), f32)
-    hbuf = [np.empty((span, wo), f32) for _ in range(4)]
+    vbuf = [np.empty((rows, w), f32) for _ in range(4)]
     mu, mv, su, sv, num = (np.empty((rows, wo), f32) for _ in range(5))
     two_c1, two_c2, two_off = f32(2.0 * c1), f32(2.0 * c2), f32(2.0 * offset)
     total = 0.0
@@ -164,22 +164,24 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
         n = min(rows, ho - r0)
         m = n + k - 1
         us, vs = u[r0:r0 + m], v[r0:r0 + m]
-        hu, hv, hu2, hv2 = (b[:m] for b in hbuf)
-        _filter_cols(us, band, hu)
-        _filter_cols(vs, band, hv)
+        # Rows first: the pass across columns is the slower one (small BLAS blocks), and
+        # after the row pass it has k - 1 fewer rows to do.
+        fu, fv, fu2, fv2 = (b[:n] for b in vbuf)
+        _filter_rows(us, band, fu)
+        _filter_rows(vs, band, fv)
         np.multiply(us, us, out=sq[:m])
-        _filter_cols(sq[:m], band, hu2)
+        _filter_rows(sq[:m], band, fu2)
         np.multiply(vs, vs, out=sq[:m])
         if want_sse:  # rows r0..r0+n of v^2 belong to this strip only; the tail to the last
             sse += float(sq[:n].sum(dtype=np.float64))
             if r0 + n == ho:
                 sse += float(sq[n:m].sum(dtype=np.float64))
-        _filter_cols(sq[:m], band, hv2)
+        _filter_rows(sq[:m], band, fv2)
         mu_, mv_, su_, sv_, num_ = (a[:n] for a in (mu, mv, su, sv, num))
-        _filter_rows(hu, band, mu_)
-        _filter_rows(hv, band, mv_)
-        _filter_rows(hu2, band, su_)
-        _filter_rows(hv2, band, sv_)
+        _filter_cols(fu, band, mu_)
+        _filter_cols(fv, band, mv_)
+        _filter_cols(fu2, band, su_)
+        _filter_cols(fv2, band, sv_)
         # sigma_u^2 = w*u^2 - mu_u^2, sigma_v^2 likewise (mu_u is offset by -2 offset: fine,
         # variances do not depend on it)
         np.multiply(mv_, mv_, out=mv_)
