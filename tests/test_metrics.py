@@ -157,9 +157,12 @@ def test_dct_matrix_is_orthonormal_dct2() -> None:
     rng = np.random.default_rng(0)
     block = rng.uniform(0, 255, (8, 8))
     from scipy.fft import dctn
-    np.testing.assert_allclose(block_dct(block)[0, :, 0, :], dctn(block, norm="ortho"),
+    np.testing.assert_allclose(block_dct(block)[0, 0], dctn(block, norm="ortho"),
                                atol=2e-3)
     assert block_dct(np.full((8, 8), 128.0))[0, 0, 0, 0] == pytest.approx(1024.0)
+    # block order: [block row, block column, u, v]
+    two = np.concatenate([block, 2 * block], axis=1)
+    np.testing.assert_allclose(block_dct(two)[0, 1], 2 * dctn(block, norm="ortho"), atol=4e-3)
 
 
 def _basis(u: int, v: int) -> np.ndarray:

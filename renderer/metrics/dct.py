@@ -51,38 +51,40 @@ def dct_matrix(n: int = BLOCK) -> np.ndarray:
     return d
 
 
-_D32 = dct_matrix().astype(np.float32)
+# Row-major flattened 8x8 block b times _KRON is the flattened D b D^T: both 1-D passes as
+# one (blocks x 64) @ (64 x 64) matrix product, which BLAS runs far better than 8-wide ones.
+_KRON = np.kron(dct_matrix(), dct_matrix()).T.astype(np.float32)
 
 
 def block_dct(frame: np.ndarray) -> np.ndarray:
-    """Orthonormal 8x8 DCT of every whole block: float32 array (Hb, 8, Wb, 8) indexed
-    [block row, u, block column, v]. A partial block row/column at the bottom/right edge
+    """Orthonormal 8x8 DCT of every whole block: float32 array (Hb, Wb, 8, 8) indexed
+    [block row, block column, u, v]. A partial block row/column at the bottom/right edge
     is ignored (frames whose sides are multiples of 8 lose nothing)."""
     h, w = frame.shape
     hb, wb = h // BLOCK, w // BLOCK
     if hb == 0 or wb == 0:
         raise ValueError(f"frame {w}x{h} is smaller than one 8x8 block")
-    x = np.ascontiguousarray(frame[: hb * BLOCK, : wb * BLOCK], dtype=np.float32)
-    t = np.matmul(_D32, x.reshape(hb, BLOCK, wb * BLOCK))  # along rows of each block
-    c = np.matmul(t.reshape(-1, BLOCK), _D32.T)  # along columns
-    return c.reshape(hb, BLOCK, wb, BLOCK)
+    blocks = frame[: hb * BLOCK, : wb * BLOCK].reshape(hb, BLOCK, wb, BLOCK)
+    rows = np.ascontiguousarray(blocks.transpose(0, 2, 1, 3), dtype=np.float32)
+    return (rows.reshape(-1, BLOCK * BLOCK) @ _KRON).reshape(hb, wb, BLOCK, BLOCK)
 
 
 def jnd(frame: np.ndarray, *, dc_ref: float = DC_REF, exponent: float = EXPONENT,
         dc_min: float = DC_MIN, qmatrix: np.ndarray = MPEG2_INTRA_QUANT,
         q_norm: float = Q_NORM) -> np.ndarray:
-    """AC coefficients of ``frame`` in JND units (DC positions set to 0), shape (Hb,8,Wb,8).
+    """AC coefficients of ``frame`` in JND units (DC positions set to 0), shape (Hb,Wb,8,8).
 
     LC = C / DC * (DC / dc_ref)^exponent = C * DC^(exponent - 1) / dc_ref^exponent, then
     JND = LC * q_norm / Q(u, v).
     """
     c = block_dct(frame)
-    dc = np.maximum(c[:, 0, :, 0].astype(np.float64), dc_min)
+    flat = c.reshape(-1, BLOCK * BLOCK)
+    dc = np.maximum(flat[:, 0].astype(np.float64), dc_min)
     scale = (dc ** (exponent - 1.0) / dc_ref ** exponent).astype(np.float32)
-    weight = (q_norm / np.asarray(qmatrix, dtype=np.float64)).astype(np.float32)
-    weight[0, 0] = 0.0  # DC is not compared
-    c *= scale[:, None, :, None]
-    c *= weight[None, :, None, :]
+    weight = (q_norm / np.asarray(qmatrix, dtype=np.float64)).astype(np.float32).ravel()
+    weight[0] = 0.0  # DC is not compared
+    flat *= scale[:, None]
+    flat *= weight[None, :]
     return c
 
 
