@@ -112,7 +112,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/score-bench"))
     ap.add_argument("--pairs", default="noise,crf35")
-    ap.add_argument("--no-vmaf", action="store_true", help="skip the slow libvmaf peer")
+    ap.add_argument("--vmaf-pairs", default="noise",
+                    help="pairs on which to run the slow (~1-5 frames/s) libvmaf peer, once "
+                         "('' for none)")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     long_pair = make_pair(args.workdir, args.frames)
@@ -134,7 +136,7 @@ def main() -> None:
                 times[kind].append(r["seconds"])
                 cpu[kind].append(r["cpu"])
                 rss[kind] = r
-        if not args.no_vmaf:
+        if pair in args.vmaf_pairs.split(","):
             r = run_case("vmaf", ref, dist)
             times["vmaf"], cpu["vmaf"] = [r["seconds"]], [r["cpu"]]
         fps = {k: n / statistics.median(v) for k, v in times.items()}
