@@ -125,11 +125,8 @@ def downsample(x: np.ndarray) -> np.ndarray:
     h, w = x.shape
     if h % 2 or w % 2:
         x = np.pad(x, ((0, h % 2), (0, w % 2)), mode="edge")
-    h2, w2 = x.shape[0] // 2, x.shape[1] // 2
-    s = x.reshape(h2, 2, w2, 2)
-    out = s[:, 0, :, 0] + s[:, 0, :, 1]
-    out += s[:, 1, :, 0]
-    out += s[:, 1, :, 1]
+    pairs = x[0::2] + x[1::2]  # whole rows: contiguous and cheap
+    out = pairs[:, 0::2] + pairs[:, 1::2]
     out *= np.float32(0.25)
     return out
 
