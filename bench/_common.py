@@ -75,20 +75,60 @@ def median(values: list[float]) -> float:
     return float(statistics.median(values)) if values else float("nan")
 
 
+def _rss_kib(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as handle:
+            for line in handle:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _child_pids(pid: int) -> list[int]:
+    pids: list[int] = []
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children", encoding="ascii") as handle:
+                pids += [int(p) for p in handle.read().split()]
+    except OSError:
+        pass
+    return pids
+
+
 def run_measuring_rss(cmd: list[str], env: dict[str, str] | None = None,
-                      ) -> tuple[float, str, str]:
-    """Run ``cmd`` in a fresh process; return (peak RSS in MiB, stdout, stderr).
+                      interval: float = 0.5) -> dict[str, object]:
+    """Run ``cmd`` in a fresh process; return its output, peak RSS and an RSS timeline.
 
     ``os.wait4`` gives the rusage of exactly this child, whose ``ru_maxrss`` covers it and the
     descendants it waited for (the renderer waits for its ffmpeg): like ``RUSAGE_CHILDREN``
     but without this benchmark's other children mixed in. Linux reports the maximum over those
-    processes, not their sum.
+    processes, not their sum, so a sampler also reads VmRSS of the process and of its children
+    (ffmpeg) every ``interval`` seconds: their sum over time shows whether memory stays flat.
     """
     import tempfile
+    import threading
+    import time
 
+    samples: list[tuple[float, int, int]] = []
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         proc = subprocess.Popen(cmd, stdout=out, stderr=err, env=env)
+        done = threading.Event()
+        began = time.perf_counter()
+
+        def sample() -> None:
+            while not done.wait(interval):
+                own = _rss_kib(proc.pid)
+                kids = sum(_rss_kib(c) for c in _child_pids(proc.pid))
+                if own:
+                    samples.append((time.perf_counter() - began, own, kids))
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
         _, status, usage = os.wait4(proc.pid, 0)
+        done.set()
+        sampler.join()
         proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0)
         err.seek(0)
@@ -97,7 +137,26 @@ def run_measuring_rss(cmd: list[str], env: dict[str, str] | None = None,
     if proc.returncode != 0:
         last = stderr.strip().splitlines()[-1:] or ["(no message)"]
         raise RuntimeError(f"exit {proc.returncode}: {last[0]}")
-    return usage.ru_maxrss / 1024.0, stdout, stderr
+    totals = [(own + kids) / 1024.0 for _, own, kids in samples]
+    return {
+        "stdout": stdout,
+        "peak_rss_mib": usage.ru_maxrss / 1024.0,
+        "cpu_s": usage.ru_utime + usage.ru_stime,
+        "sampled_peak_sum_mib": max(totals, default=float("nan")),
+        "timeline": [(round(t, 2), round(own / 1024.0, 1), round(kids / 1024.0, 1))
+                     for t, own, kids in samples],
+    }
+
+
+def quartile_rss(timeline: list[tuple[float, float, float]]) -> list[float]:
+    """Median of the summed RSS (process + children, MiB) in each quarter of a run."""
+    if not timeline:
+        return []
+    end = timeline[-1][0]
+    quarters: list[list[float]] = [[], [], [], []]
+    for t, own, kids in timeline:
+        quarters[min(3, int(4 * t / end))].append(own + kids)
+    return [median(q) for q in quarters]
 
 
 def self_peak_rss_mib() -> float:

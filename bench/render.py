@@ -405,13 +405,13 @@ def run_clip_child(npz: Path, duration: float, out: Path, encode: bool) -> dict[
 
     cmd = [sys.executable, __file__, "--child-clip", str(npz), str(duration), str(out),
            "encode" if encode else "render"]
-    peak, stdout, _ = run_measuring_rss(cmd)
-    result = json.loads(stdout.strip().splitlines()[-1])
-    result["peak_rss_mib"] = peak
+    measured = run_measuring_rss(cmd)
+    result = json.loads(str(measured.pop("stdout")).strip().splitlines()[-1])
+    result.update(measured)
     return result
 
 
-def encode_only(model: Any, frames: int, distinct: int, out: Path) -> float:
+def encode_only(model: Any, frames: int, distinct: int, out: Path) -> tuple[float, float]:
     """Seconds for ClipWriter to encode ``frames`` frames cycling ``distinct`` real ones.
 
     The distinct frames are the clip's first ones (consecutive angles), so neighbouring frames
@@ -425,11 +425,18 @@ def encode_only(model: Any, frames: int, distinct: int, out: Path) -> float:
     pool = [f.copy() for f in islice(turntable_frames(
         model, "shaded", width=WIDTH, height=HEIGHT, duration=frames / FPS, fps=FPS,
         msaa=MSAA), distinct)]
-    start = time.perf_counter()
+    import resource
+
+    def cpu() -> float:
+        # This process (feeding thread included) plus ffmpeg, once it has been waited for.
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + kids.ru_utime + kids.ru_stime
+
+    start = (time.perf_counter(), cpu())
     with ClipWriter(out, WIDTH, HEIGHT, FPS, codec="h264", crf=18, preset="medium") as writer:
         for i in range(frames):
             writer.write(pool[i % len(pool)])
-    return time.perf_counter() - start
+    return time.perf_counter() - start[0], cpu() - start[1]
 
 
 # =========================================================================== report
@@ -503,17 +510,29 @@ def print_report(res: dict[str, Any]) -> None:
               f"= {clip['end_to_end_s'] / clip['sum_s']:.2f} of the sum")
         print(f"Target end-to-end < render-only + encode-only: "
               f"{verdict(clip['end_to_end_s'] < clip['sum_s'])}")
+        print(f"  CPU seconds (process + ffmpeg): render-only {clip['render_only_cpu_s']:.1f}, "
+              f"encode-only {clip['encode_only_cpu_s']:.1f}, end-to-end "
+              f"{clip['end_to_end_cpu_s']:.1f}; overlap can only save wall time while the "
+              f"cores are not already saturated")
     rss = res.get("rss")
     if rss:
         print()
         print(f"Peak RSS, render + encode in a fresh process ({rss['model']} shaded); "
               f"max over the process and its ffmpeg")
         for row in rss["clips"]:
+            quarters = ", ".join(f"{q:.0f}" for q in row["quartile_sum_mib"])
             print(f"  {row['duration']:>5g} s clip ({row['frames']:>3} frames): "
                   f"{row['peak_rss_mib']:7.1f} MiB  (python {row['self_maxrss_mib']:.1f}, "
-                  f"ffmpeg {row['children_maxrss_mib']:.1f})")
-        print(f"  long/short ratio {rss['ratio']:.3f}; target within {RSS_TOLERANCE:.0%}: "
-              f"{verdict(abs(rss['ratio'] - 1) <= RSS_TOLERANCE)}")
+                  f"ffmpeg {row['children_maxrss_mib']:.1f}); sampled python+ffmpeg: peak "
+                  f"{row['sampled_peak_sum_mib']:.0f}, median per quarter of the run "
+                  f"{quarters}")
+        print(f"  long/short ratio of peak RSS {rss['ratio']:.3f}; target within "
+              f"{RSS_TOLERANCE:.0%}: {verdict(abs(rss['ratio'] - 1) <= RSS_TOLERANCE)}")
+        print(f"  long/short ratio of the sampled python+ffmpeg peak {rss['sampled_ratio']:.3f}, "
+              f"of the last quarter's median {rss['plateau_ratio']:.3f} (flat memory: "
+              f"{verdict(abs(rss['plateau_ratio'] - 1) <= RSS_TOLERANCE)})")
+        print("  (ru_maxrss is reached while the model is uploaded, before the first frame; "
+              "ffmpeg's x264 lookahead fills within the first seconds)")
 
 
 # =========================================================================== main
@@ -577,6 +596,7 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
         generated_model,
         machine_description,
         median,
+        quartile_rss,
         save_model_npz,
     )
 
@@ -677,8 +697,8 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
                 log(f"encode-only: {end_to_end['frames']} frames ({distinct} distinct)")
                 from _common import load_model_npz
 
-                encode_s = encode_only(load_model_npz(npz), end_to_end["frames"], distinct,
-                                       tmp / "encode_only.mp4")
+                encode_s, encode_cpu = encode_only(load_model_npz(npz), end_to_end["frames"],
+                                                   distinct, tmp / "encode_only.mp4")
                 log(f"  {encode_s:.1f} s")
                 res["clip"] = {
                     "model": GENERATED_NAME, "duration": full, "frames": end_to_end["frames"],
@@ -687,13 +707,21 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
                     "sum_s": render_only["seconds"] + encode_s,
                     "end_to_end_s": end_to_end["seconds"],
                     "render_only_peak_rss_mib": render_only["peak_rss_mib"],
+                    "render_only_cpu_s": render_only["cpu_s"], "encode_only_cpu_s": encode_cpu,
+                    "end_to_end_cpu_s": end_to_end["cpu_s"],
                 }
             if "rss" in sections:
                 log(f"peak RSS of a {short:g} s clip in a fresh process")
                 short_run = run_clip_child(npz, short, tmp / "short.mp4", encode=True)
                 clips = [dict(short_run, duration=short), dict(end_to_end, duration=full)]
+                for row in clips:
+                    row["quartile_sum_mib"] = quartile_rss(row["timeline"])
                 res["rss"] = {"model": GENERATED_NAME, "clips": clips,
-                              "ratio": clips[1]["peak_rss_mib"] / clips[0]["peak_rss_mib"]}
+                              "ratio": clips[1]["peak_rss_mib"] / clips[0]["peak_rss_mib"],
+                              "sampled_ratio": (clips[1]["sampled_peak_sum_mib"]
+                                                / clips[0]["sampled_peak_sum_mib"]),
+                              "plateau_ratio": (clips[1]["quartile_sum_mib"][-1]
+                                                / clips[0]["quartile_sum_mib"][-1])}
     res["wall_seconds"] = time.perf_counter() - began
     machine["loadavg_end"] = os.getloadavg()[0]
     print_report(res)
