@@ -16,8 +16,13 @@ def mse(reference: np.ndarray, distorted: np.ndarray) -> float:
     sum stays far below 2**53), so MSE matches ffmpeg's integer sum of squared errors.
     """
     _check_pair(reference, distorted)
-    d = np.subtract(reference, distorted, dtype=np.float64).ravel()
-    return float(np.dot(d, d)) / d.size
+    a = reference.reshape(reference.shape[0], -1) if reference.ndim > 1 else reference[None]
+    b = distorted.reshape(a.shape)
+    sse = 0.0
+    for r in range(0, a.shape[0], 64):  # strips of rows: the float64 differences stay in cache
+        d = np.subtract(a[r:r + 64], b[r:r + 64], dtype=np.float64).ravel()
+        sse += float(np.dot(d, d))
+    return sse / a.size
 
 
 def psnr_from_mse(value: float, peak: float = 255.0, cap: float = PSNR_CAP_DB) -> float:
