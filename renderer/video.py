@@ -31,6 +31,7 @@ import os
 import queue
 import re
 import subprocess
+import sys
 import tempfile
 import threading
 from collections.abc import Iterator
@@ -195,7 +196,7 @@ class ClipWriter:
             self._thread.start()
         except BaseException:
             self._abort()
-            self._stack.__exit__(*_exc_info())
+            self._stack.__exit__(*sys.exc_info())
             raise
         return self
 
@@ -261,14 +262,9 @@ class ClipWriter:
                 raise RendererError(f"{self.path}: no frames were written")
         except BaseException:
             self._abort()
-            self._stack.__exit__(*_exc_info())
+            self._stack.__exit__(*sys.exc_info())
             raise
         self._stack.__exit__(None, None, None)
-
-
-def _exc_info() -> tuple[Any, Any, Any]:
-    import sys
-    return sys.exc_info()
 
 
 # --------------------------------------------------------------------------- decoding
