@@ -12,11 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import RendererError, UsageError
 from ..progress import Progress
 from ..video import VideoInfo, iter_frames, probe
-from ._blas import single_threaded_blas
 from .dct import dct_from_jnd, jnd
 from .msssim import min_size, msssim_and_sse
 from .psnr import PSNR_CAP_DB, mse, psnr_from_mse
@@ -197,7 +197,10 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
     stop = threading.Event()
     paths = [ref_path, *dist_paths]
     label = "score-clips" if len(dist_paths) == 1 else f"score-clips ({len(dist_paths)} clips)"
-    with single_threaded_blas(), ThreadPoolExecutor(workers) as pool, \
+    # The metrics call BLAS on small blocks from several worker threads at once; OpenBLAS's
+    # own threads would only contend with them (measured: 5 ms vs 175 ms per Video-DCT frame
+    # on a loaded 2-core machine).
+    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(workers) as pool, \
             Progress(n, label, enabled=progress) as bar:
         pending: list[Future[list[dict[str, float]]]] = []
 
