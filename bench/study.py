@@ -7,10 +7,13 @@ modes, all three metrics, at --width x --height, --duration s, --fps: 5 distort 
 reference + 10 distorted renders + 2 score jobs = 19 jobs per run.
 
 Each repeat runs the whole study from an empty folder on both executors, alternating which
-goes first (the machine is noisy); the table shows medians. The cluster is started once,
-outside the timings, as a user would start `dask scheduler` / `dask worker` before
-`run-study --scheduler`; its start-up time is printed separately. Also timed: a rerun with
-every job up to date (the cost of resuming), and the results tables are checked equal.
+goes first (the machine is noisy); the table shows medians. Both start cold: run_study
+starts its local pool, and each repeat starts a fresh LocalCluster (its start-up, like
+starting `dask scheduler` / `dask worker` before `run-study --scheduler`, is timed
+separately). A worker's first jobs cost extra (imports, EGL and llvmpipe set-up, shader
+compilation), so the study is also run a second time on the same, now warm, cluster: that
+is what a long-lived cluster gives. Also timed: a rerun with every job up to date (the cost
+of resuming); the results tables are checked equal.
 
     python bench/study.py [--repeats 3] [--workers 2] [--width 480 --height 270]
 """
@@ -92,49 +95,51 @@ def main() -> None:
         manifest.write_text(MANIFEST.format(width=args.width, height=args.height,
                                             duration=args.duration, fps=args.fps,
                                             model=model.as_posix()))
-        start = time.perf_counter()
-        cluster = LocalCluster(n_workers=args.workers, processes=True, threads_per_worker=1,
-                               dashboard_address=None)
-        cluster_start = time.perf_counter() - start
-        local_times, dask_times, resume_times = [], [], []
+        local_times, dask_times, warm_times, resume_times, cluster_times = [], [], [], [], []
         jobs = 0
-        try:
-            for repeat in range(args.repeats):
-                order = ("local", "dask") if repeat % 2 == 0 else ("dask", "local")
-                for which in order:
-                    if which == "local":
-                        seconds, local = timed_run(manifest, tmp / "local",
-                                                   workers=args.workers)
-                        local_times.append(seconds)
-                        start = time.perf_counter()
-                        again = run_study(manifest, tmp / "local", workers=args.workers,
-                                          progress=False)
-                        resume_times.append(time.perf_counter() - start)
-                        assert again["counts"]["skipped"] == len(again["jobs"])
-                    else:
-                        seconds, remote = timed_run(manifest, tmp / "dask",
-                                                    scheduler=cluster.scheduler_address)
-                        dask_times.append(seconds)
-                jobs = len(local["jobs"])
-                same = json.dumps(local["rows"]) == json.dumps(remote["rows"])
-                print(f"repeat {repeat + 1}: local {local_times[-1]:.1f} s, dask "
-                      f"{dask_times[-1]:.1f} s, tables equal: {same}", file=sys.stderr)
-        finally:
-            cluster.close()
+        for repeat in range(args.repeats):
+            order = ("local", "dask") if repeat % 2 == 0 else ("dask", "local")
+            for which in order:
+                if which == "local":
+                    seconds, local = timed_run(manifest, tmp / "local", workers=args.workers)
+                    local_times.append(seconds)
+                    start = time.perf_counter()
+                    again = run_study(manifest, tmp / "local", workers=args.workers,
+                                      progress=False)
+                    resume_times.append(time.perf_counter() - start)
+                    assert again["counts"]["skipped"] == len(again["jobs"])
+                    continue
+                start = time.perf_counter()
+                with LocalCluster(n_workers=args.workers, processes=True,
+                                  threads_per_worker=1, dashboard_address=None) as cluster:
+                    cluster_times.append(time.perf_counter() - start)
+                    seconds, remote = timed_run(manifest, tmp / "dask",
+                                                scheduler=cluster.scheduler_address)
+                    dask_times.append(seconds)
+                    seconds, _ = timed_run(manifest, tmp / "dask",
+                                           scheduler=cluster.scheduler_address)
+                    warm_times.append(seconds)
+            jobs = len(local["jobs"])
+            same = json.dumps(local["rows"]) == json.dumps(remote["rows"])
+            print(f"repeat {repeat + 1}: local {local_times[-1]:.1f} s, dask "
+                  f"{dask_times[-1]:.1f} s, warm dask {warm_times[-1]:.1f} s, tables equal: "
+                  f"{same}", file=sys.stderr)
 
     local_s = statistics.median(local_times)
     dask_s = statistics.median(dask_times)
-    resume_s = statistics.median(resume_times)
+    warm_s = statistics.median(warm_times)
     print(f"study: 1 model (demo, ~92k faces), 5 distortions, 2 modes, {args.width}x"
           f"{args.height}, {args.duration:g} s at {args.fps:g} fps: {jobs} jobs; "
           f"{os.cpu_count()} cores, {args.workers} workers; median of {args.repeats}")
-    print(f"{'executor':<28}{'seconds':>10}{'jobs/hour':>12}")
-    print(f"{'local process pool':<28}{local_s:>10.1f}{jobs / local_s * 3600:>12.0f}")
-    print(f"{'Dask LocalCluster':<28}{dask_s:>10.1f}{jobs / dask_s * 3600:>12.0f}")
-    print(f"overhead ratio (Dask time / local time): {dask_s / local_s:.2f}")
-    print(f"Dask LocalCluster start-up (not in the figures above): {cluster_start:.1f} s")
-    print(f"rerun with every job up to date: {resume_s:.2f} s")
-
+    print(f"{'executor':<32}{'seconds':>10}{'jobs/hour':>12}")
+    for label, value in (("local process pool", local_s), ("Dask LocalCluster, fresh", dask_s),
+                         ("Dask LocalCluster, warm", warm_s)):
+        print(f"{label:<32}{value:>10.1f}{jobs / value * 3600:>12.0f}")
+    print(f"overhead ratio (Dask time / local time): fresh cluster {dask_s / local_s:.2f}, "
+          f"warm cluster {warm_s / local_s:.2f}")
+    print(f"LocalCluster start-up (not in the figures above): "
+          f"{statistics.median(cluster_times):.1f} s")
+    print(f"rerun with every job up to date: {statistics.median(resume_times):.2f} s")
 
 if __name__ == "__main__":
     main()
