@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from . import __version__
 from .atomic import write_text_atomic
 from .errors import RendererError, UsageError
 from .geometry import file_normals, welded_vertex_normals
+from .hashing import file_sha256
 from .model import Model
 from .progress import Progress
 from .scene import Framing, Scene, fit_framing, load_scene, turntable_angles
@@ -117,14 +117,6 @@ def turntable_frames(model_or_path: Model | str | Path, mode: str = "shaded",
     with _frame_renderer(prepared, backend) as renderer:
         for degrees in turntable_angles(prepared.scene):
             yield renderer.render(prepared.framing, float(degrees), mode)
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def sidecar_path(clip: Path) -> Path:

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..atomic import atomic_path, check_writable_dir
 from ..errors import RendererError, UsageError
+from ..hashing import file_sha256
 from ..model import Model
 from . import presets as _presets
 from .presets import preset_lines, presets
@@ -105,14 +106,6 @@ def _requested(quantize: Any, simplify: Any, smooth: Any, jpeg: Any, subsample: 
     return checked, names
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def _input_files(model: Model) -> list[Path]:
     """The model file and every file it pulls in (MTL, buffers, textures) that exists."""
     source = Path(model.source)
@@ -156,7 +149,7 @@ def input_hash(model: Model) -> dict[str, Any]:
             name = os.path.relpath(f, base)
         except ValueError:
             name = str(f)
-        per_file[name.replace(os.sep, "/")] = _sha256(f)
+        per_file[name.replace(os.sep, "/")] = file_sha256(f)
     if not per_file:
         return {"sha256": _memory_hash(model), "files": {}, "hashed": "in-memory arrays"}
     combined = hashlib.sha256(

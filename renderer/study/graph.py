@@ -21,6 +21,7 @@ from typing import Any
 
 from .. import __version__
 from ..errors import UsageError
+from ..hashing import file_sha256
 from ..scene import Scene, apply_overrides, load_scene
 from .manifest import Manifest, ManifestError
 
@@ -60,12 +61,8 @@ class FileHasher:
     def __call__(self, path: Path) -> str:
         resolved = str(Path(path).resolve())
         if resolved not in self._cache:
-            digest = hashlib.sha256()
             try:
-                with open(resolved, "rb") as handle:
-                    for block in iter(lambda: handle.read(1 << 20), b""):
-                        digest.update(block)
-                self._cache[resolved] = digest.hexdigest()
+                self._cache[resolved] = file_sha256(resolved)
             except OSError as exc:
                 # The job that reads it will fail with the loader's message; the key only
                 # has to differ from any key of a readable file.
