@@ -1,6 +1,6 @@
 #version 330
-// Output is LINEAR radiance into a half-float target; resolve.frag encodes sRGB after the
-// multisample resolve, so edge averaging happens in linear light.
+// Shading is computed in linear light and encoded to sRGB (IEC 61966-2-1) here, into an 8-bit
+// target: the unorm conversion rounds to nearest, so albedo texels come back exactly.
 uniform vec4 u_base_color;      // linear RGBA factor (Kd, baseColorFactor)
 uniform bool u_has_texture;
 uniform sampler2D u_texture;    // GL_SRGB8_ALPHA8: the sampler returns linear values
@@ -22,13 +22,20 @@ in vec4 v_color;
 
 out vec4 frag_color;
 
+vec3 encode_srgb(vec3 linear) {
+    linear = clamp(linear, 0.0, 1.0);
+    vec3 low = linear * 12.92;
+    vec3 high = 1.055 * pow(linear, vec3(1.0 / 2.4)) - 0.055;
+    return mix(low, high, step(0.0031308, linear));
+}
+
 void main() {
     vec4 albedo = u_base_color * v_color;
     if (u_has_texture) {
         albedo *= texture(u_texture, v_uv);
     }
     if (!u_shaded) {
-        frag_color = vec4(albedo.rgb, 1.0);
+        frag_color = vec4(encode_srgb(albedo.rgb), 1.0);
         return;
     }
     // Two-sided lighting: a back face is lit as if its normal pointed at the viewer.
@@ -47,5 +54,5 @@ void main() {
         vec3 h = normalize(l + v);
         color += u_specular * spot * pow(max(dot(n, h), 0.0), max(u_shininess, 1.0));
     }
-    frag_color = vec4(color, 1.0);
+    frag_color = vec4(encode_srgb(color), 1.0);
 }

@@ -10,7 +10,6 @@ import pytest
 import trimesh
 
 from renderer.geometry import welded_vertex_normals
-from renderer.gl.draw import srgb_to_linear
 from renderer.model import Material, Mesh, Model, Texture
 from renderer.scene import fit_framing, load_scene
 from renderer.turntable import turntable_frames
@@ -242,8 +241,3 @@ def test_full_hd_frame():
     assert frame.shape == (1080, 1920, 3) and frame.dtype == np.uint8
     assert tuple(frame[0, 0]) == (128, 128, 128)
     assert frame[540, 960].sum() > 3 * 128
-
-
-def test_srgb_decoding_formula():
-    assert srgb_to_linear(np.array([0.0, 0.04045, 1.0])) == pytest.approx(
-        [0.0, 0.04045 / 12.92, 1.0])

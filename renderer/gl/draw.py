@@ -1,10 +1,17 @@
 """Upload a Model to the GPU and draw turntable frames into a multisampled framebuffer.
 
 Colour pipeline: textures are GL_SRGB8_ALPHA8 (decoded to linear by the sampler, so filtering
-and mipmaps average linear light); shading writes linear radiance into a half-float
-multisample texture; one full-screen pass averages the samples in linear light, encodes sRGB
-into an 8-bit target and flips it, which is read back top row first. No tone mapping: values
-clip at 1.
+and mipmaps average linear light); shading is linear and the fragment shader encodes sRGB
+into an 8-bit multisample target; a blit resolves it and the pixels are read back. No tone
+mapping: values clip at 1.
+
+The resolve averages the samples of an edge pixel in sRGB space, as ordinary 8-bit
+framebuffers do. Resolving in linear light needs a half-float target and a resolve shader,
+which measured 2.3x slower per frame on llvmpipe (clearing a half-float 4x target costs 4x an
+8-bit one, and a texelFetch resolve pass 3x a blit); only anti-aliased edge pixels differ.
+
+Rows come back top-first because the projection flips y (with the front-face winding flipped
+to match), so no copy is spent reversing rows.
 """
 
 from __future__ import annotations
@@ -21,12 +28,8 @@ from ..scene import Framing, Scene
 from .context import GLContext
 
 _GL_SRGB8_ALPHA8 = 0x8C43
-
-
-def srgb_to_linear(value: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 decoding of sRGB values in [0, 1]."""
-    value = np.asarray(value, dtype=np.float64)
-    return np.where(value <= 0.04045, value / 12.92, ((value + 0.055) / 1.055) ** 2.4)
+# Clip-space y reversal: the framebuffer's first row (glReadPixels' first) becomes the top.
+_FLIP_Y = np.diag([1.0, -1.0, 1.0, 1.0])
 
 
 @dataclass
@@ -64,9 +67,6 @@ class FrameRenderer:
         self.textures: list[TextureRecord] = []
         self._program = ctx.program(vertex_shader=shader_source("mesh.vert"),
                                     fragment_shader=shader_source("mesh.frag"))
-        self._resolve_program = ctx.program(vertex_shader=shader_source("resolve.vert"),
-                                            fragment_shader=shader_source("resolve.frag"))
-        self._resolve_vao = ctx.vertex_array(self._resolve_program, [])
         self._gpu_textures = self._upload_textures()
         self._batches = [self._upload_mesh(i, n) for i, n in enumerate(normals)]
         self._make_framebuffers()
@@ -135,16 +135,13 @@ class FrameRenderer:
             samples = self.gl.max_samples
         self.samples = max(samples, 1)
         ctx = self.ctx
-        # Even with MSAA off the target is a one-sample multisample texture, so one resolve
-        # shader (sampler2DMS) serves every setting.
-        self._linear = ctx.texture(size, 4, samples=self.samples, dtype="f2")
-        self._msaa_fbo = ctx.framebuffer(
-            [self._linear], ctx.depth_renderbuffer(size, samples=self.samples))
-        self._srgb_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4)])
-        self._resolve_program["u_height"].value = self.height
-        self._resolve_program["u_samples"].value = self.samples
-        self._resolve_program["u_linear"].value = 0
-        self._clear = tuple(float(c) for c in srgb_to_linear(np.array(self.scene.background) / 255))
+        self._draw_fbo = ctx.framebuffer(
+            [ctx.renderbuffer(size, 4, samples=samples)],
+            ctx.depth_renderbuffer(size, samples=samples))
+        # Multisample pixels cannot be read directly: resolve into a one-sample target.
+        self._read_fbo = (ctx.framebuffer([ctx.renderbuffer(size, 4)]) if samples
+                          else self._draw_fbo)
+        self._clear = tuple(c / 255.0 for c in self.scene.background)
 
     def _set_constant_uniforms(self) -> None:
         light = self.scene.light
@@ -163,9 +160,10 @@ class FrameRenderer:
         program = self._program
         model_view = framing.view_matrix() @ framing.model_matrix(degrees)
         normal_matrix = np.linalg.inv(model_view[:3, :3]).T
+        projection = _FLIP_Y @ framing.projection_matrix()
         # GLSL matrices are column-major: transpose numpy's row-major layout.
         program["u_model_view"].write(model_view.T.astype("f4").tobytes())
-        program["u_projection"].write(framing.projection_matrix().T.astype("f4").tobytes())
+        program["u_projection"].write(projection.T.astype("f4").tobytes())
         program["u_normal_matrix"].write(normal_matrix.T.astype("f4").tobytes())
         program["u_shaded"].value = mode == "shaded"
         program["u_light_position"].value = tuple(framing.light_position)
@@ -173,10 +171,12 @@ class FrameRenderer:
         program["u_cos_inner"].value = float(np.cos(np.radians(framing.cone_inner)))
         program["u_cos_outer"].value = float(np.cos(np.radians(framing.cone_outer)))
 
-        self._msaa_fbo.use()
+        self._draw_fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE)
-        self._msaa_fbo.clear(*self._clear, 1.0, depth=1.0)
+        # The y flip mirrors the image, so counter-clockwise triangles now appear clockwise.
+        ctx.front_face = "cw"
+        self._draw_fbo.clear(*self._clear, 1.0, depth=1.0)
         for batch in self._batches:
             material = self.model.materials[batch.material]
             program["u_base_color"].value = tuple(float(c) for c in material.base_color)
@@ -191,14 +191,12 @@ class FrameRenderer:
             if texture is not None:
                 texture.use(0)
             batch.vao.render(moderngl.TRIANGLES)
-
-        ctx.disable(moderngl.DEPTH_TEST)
-        self._srgb_fbo.use()
-        self._linear.use(0)
-        self._resolve_vao.render(moderngl.TRIANGLES, vertices=3)
+        ctx.front_face = "ccw"
+        if self._read_fbo is not self._draw_fbo:
+            ctx.copy_framebuffer(self._read_fbo, self._draw_fbo)
         if out is None:
             out = np.empty((self.height, self.width, 3), dtype=np.uint8)
-        self._srgb_fbo.read_into(out, components=3, alignment=1)
+        self._read_fbo.read_into(out, components=3, alignment=1)
         return out
 
     def release(self) -> None:
@@ -206,8 +204,7 @@ class FrameRenderer:
             batch.vao.release()
         for texture in self._gpu_textures.values():
             texture.release()
-        self._msaa_fbo.release()
-        self._linear.release()
-        self._srgb_fbo.release()
+        if self._read_fbo is not self._draw_fbo:
+            self._read_fbo.release()
+        self._draw_fbo.release()
         self._program.release()
-        self._resolve_program.release()
