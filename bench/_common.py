@@ -97,51 +97,70 @@ def _child_pids(pid: int) -> list[int]:
     return pids
 
 
+# Linux carries ru_maxrss over fork and exec: a child forked from this (large) benchmark
+# process starts with our RSS as its high-water mark. A tiny launcher, itself small after its
+# exec, forks the measured command so that the command's figure is its own.
+_LAUNCHER = """
+import json, os, subprocess, sys
+with open(sys.argv[1], "wb") as out, open(sys.argv[2], "wb") as err:
+    proc = subprocess.Popen(sys.argv[3:], stdout=out, stderr=err)
+    print(proc.pid, flush=True)
+    _, status, usage = os.wait4(proc.pid, 0)
+print(json.dumps({"code": os.waitstatus_to_exitcode(status), "maxrss_kib": usage.ru_maxrss,
+                  "cpu_s": usage.ru_utime + usage.ru_stime}), flush=True)
+"""
+
+
 def run_measuring_rss(cmd: list[str], env: dict[str, str] | None = None,
                       interval: float = 0.5) -> dict[str, object]:
     """Run ``cmd`` in a fresh process; return its output, peak RSS and an RSS timeline.
 
-    ``os.wait4`` gives the rusage of exactly this child, whose ``ru_maxrss`` covers it and the
-    descendants it waited for (the renderer waits for its ffmpeg): like ``RUSAGE_CHILDREN``
-    but without this benchmark's other children mixed in. Linux reports the maximum over those
-    processes, not their sum, so a sampler also reads VmRSS of the process and of its children
-    (ffmpeg) every ``interval`` seconds: their sum over time shows whether memory stays flat.
+    The launcher's ``os.wait4`` gives the rusage of exactly that process, whose ``ru_maxrss``
+    covers it and the descendants it waited for (the renderer waits for its ffmpeg), as
+    ``RUSAGE_CHILDREN`` would. Linux reports the maximum over those processes, not their sum,
+    so a sampler also reads VmRSS of the process and of its children (ffmpeg) every
+    ``interval`` seconds: their sum over time shows whether memory stays flat.
     """
+    import json
     import tempfile
     import threading
     import time
 
     samples: list[tuple[float, int, int]] = []
-    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, env=env)
+    with tempfile.TemporaryDirectory() as tmp:
+        out_path, err_path = os.path.join(tmp, "out"), os.path.join(tmp, "err")
+        launcher = subprocess.Popen([sys.executable, "-c", _LAUNCHER, out_path, err_path, *cmd],
+                                    stdout=subprocess.PIPE, text=True, env=env)
+        assert launcher.stdout is not None
+        pid = int(launcher.stdout.readline())
         done = threading.Event()
         began = time.perf_counter()
 
         def sample() -> None:
             while not done.wait(interval):
-                own = _rss_kib(proc.pid)
-                kids = sum(_rss_kib(c) for c in _child_pids(proc.pid))
+                own = _rss_kib(pid)
+                kids = sum(_rss_kib(c) for c in _child_pids(pid))
                 if own:
                     samples.append((time.perf_counter() - began, own, kids))
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
-        _, status, usage = os.wait4(proc.pid, 0)
+        report = json.loads(launcher.stdout.readline())
+        launcher.wait()
         done.set()
         sampler.join()
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        out.seek(0)
-        err.seek(0)
-        stdout = out.read().decode("utf-8", "replace")
-        stderr = err.read().decode("utf-8", "replace")
-    if proc.returncode != 0:
+        with open(out_path, encoding="utf-8", errors="replace") as handle:
+            stdout = handle.read()
+        with open(err_path, encoding="utf-8", errors="replace") as handle:
+            stderr = handle.read()
+    if report["code"] != 0:
         last = stderr.strip().splitlines()[-1:] or ["(no message)"]
-        raise RuntimeError(f"exit {proc.returncode}: {last[0]}")
+        raise RuntimeError(f"exit {report['code']}: {last[0]}")
     totals = [(own + kids) / 1024.0 for _, own, kids in samples]
     return {
         "stdout": stdout,
-        "peak_rss_mib": usage.ru_maxrss / 1024.0,
-        "cpu_s": usage.ru_utime + usage.ru_stime,
+        "peak_rss_mib": report["maxrss_kib"] / 1024.0,
+        "cpu_s": report["cpu_s"],
         "sampled_peak_sum_mib": max(totals, default=float("nan")),
         "timeline": [(round(t, 2), round(own / 1024.0, 1), round(kids / 1024.0, 1))
                      for t, own, kids in samples],

@@ -531,8 +531,8 @@ def print_report(res: dict[str, Any]) -> None:
         print(f"  long/short ratio of the sampled python+ffmpeg peak {rss['sampled_ratio']:.3f}, "
               f"of the last quarter's median {rss['plateau_ratio']:.3f} (flat memory: "
               f"{verdict(abs(rss['plateau_ratio'] - 1) <= RSS_TOLERANCE)})")
-        print("  (ru_maxrss is reached while the model is uploaded, before the first frame; "
-              "ffmpeg's x264 lookahead fills within the first seconds)")
+        print("  (ru_maxrss is a transient between samples; ffmpeg's x264 lookahead fills "
+              "during the first ~80 frames, hence the rising early quarters)")
 
 
 # =========================================================================== main
