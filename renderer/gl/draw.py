@@ -49,8 +49,19 @@ class TextureRecord:
 
 @dataclass
 class _Batch:
-    vao: moderngl.VertexArray
+    vbo: moderngl.Buffer
+    ibo: moderngl.Buffer
     material: int
+    textured: bool
+    colored: bool
+    specular: bool
+    vaos: dict[bool, moderngl.VertexArray]
+    """One vertex array per mode (shaded or not): each binds its own program."""
+
+
+# Interleaved vertex layout and the attribute each field feeds.
+_LAYOUT = (("in_position", "3f", 12), ("in_normal", "3f", 12), ("in_uv", "2f", 8),
+           ("in_color", "4f1", 4))
 
 
 class FrameRenderer:
@@ -59,18 +70,16 @@ class FrameRenderer:
     def __init__(self, gl: GLContext, model: Model, scene: Scene,
                  normals: list[np.ndarray]) -> None:
         self.gl = gl
-        self.ctx = ctx = gl.ctx
+        self.ctx = gl.ctx
         self.scene = scene
         self.model = model
         self.width, self.height = scene.width, scene.height
         self.warnings: list[str] = []
         self.textures: list[TextureRecord] = []
-        self._program = ctx.program(vertex_shader=shader_source("mesh.vert"),
-                                    fragment_shader=shader_source("mesh.frag"))
+        self._programs: dict[tuple[bool, bool, bool, bool], moderngl.Program] = {}
         self._gpu_textures = self._upload_textures()
         self._batches = [self._upload_mesh(i, n) for i, n in enumerate(normals)]
         self._make_framebuffers()
-        self._set_constant_uniforms()
 
     # --- upload ---------------------------------------------------------------------------
 
@@ -119,13 +128,56 @@ class FrameRenderer:
             vertex["c"] = np.clip(np.round(mesh.colors * 255), 0, 255)
         else:
             vertex["c"] = 255
-        vbo = self.ctx.buffer(vertex.tobytes())
-        ibo = self.ctx.buffer(np.ascontiguousarray(mesh.faces, dtype=np.uint32).tobytes())
-        vao = self.ctx.vertex_array(
-            self._program,
-            [(vbo, "3f 3f 2f 4f1", "in_position", "in_normal", "in_uv", "in_color")],
-            index_buffer=ibo, index_element_size=4)
-        return _Batch(vao=vao, material=mesh.material)
+        material = self.model.materials[mesh.material]
+        # Ns < 1 (fuze's "Ks 1, Ns 0") would spread a highlight over the whole lit side; such
+        # a material is treated as matte, as Blender's importer does.
+        specular = (bool(self.scene.light.specular) and material.shininess >= 1
+                    and bool(np.any(material.specular > 0)))
+        return _Batch(
+            vbo=self.ctx.buffer(vertex.tobytes()),
+            ibo=self.ctx.buffer(np.ascontiguousarray(mesh.faces, dtype=np.uint32).tobytes()),
+            material=mesh.material,
+            textured=material.texture is not None and id(material.texture) in self._gpu_textures
+            and mesh.uvs is not None,
+            colored=mesh.colors is not None, specular=specular, vaos={})
+
+    def _program(self, shaded: bool, textured: bool, colored: bool,
+                 specular: bool) -> moderngl.Program:
+        key = (shaded, textured, colored, specular and shaded)
+        if key not in self._programs:
+            names = ("SHADED", "TEXTURED", "VERTEX_COLORS", "SPECULAR")
+            defines = "".join(f"#define {n}\n" for n, on in zip(names, key, strict=True) if on)
+
+            def source(name: str) -> str:
+                version, _, body = shader_source(name).partition("\n")
+                return f"{version}\n{defines}{body}"
+
+            program = self.ctx.program(vertex_shader=source("mesh.vert"),
+                                       fragment_shader=source("mesh.frag"))
+            if shaded:
+                light = self.scene.light
+                program["u_ambient"].value = light.ambient
+                program["u_diffuse"].value = light.diffuse
+            if textured:
+                program["u_texture"].value = 0
+            self._programs[key] = program
+        return self._programs[key]
+
+    def _vertex_array(self, batch: _Batch, shaded: bool) -> moderngl.VertexArray:
+        if shaded not in batch.vaos:
+            program = self._program(shaded, batch.textured, batch.colored, batch.specular)
+            # Fields the program does not read are skipped as padding.
+            fmt, names = [], []
+            for name, field_format, size in _LAYOUT:
+                if name in program:
+                    fmt.append(field_format)
+                    names.append(name)
+                else:
+                    fmt.append(f"{size}x")
+            batch.vaos[shaded] = self.ctx.vertex_array(
+                program, [(batch.vbo, " ".join(fmt), *names)], index_buffer=batch.ibo,
+                index_element_size=4)
+        return batch.vaos[shaded]
 
     def _make_framebuffers(self) -> None:
         size = (self.width, self.height)
@@ -143,33 +195,24 @@ class FrameRenderer:
                           else self._draw_fbo)
         self._clear = tuple(c / 255.0 for c in self.scene.background)
 
-    def _set_constant_uniforms(self) -> None:
-        light = self.scene.light
-        program = self._program
-        program["u_texture"].value = 0
-        program["u_ambient"].value = light.ambient
-        program["u_diffuse"].value = light.diffuse
-        program["u_specular_enabled"].value = bool(light.specular)
-
     # --- drawing --------------------------------------------------------------------------
 
     def render(self, framing: Framing, degrees: float, mode: str,
                out: np.ndarray | None = None) -> np.ndarray:
         """One frame as (height, width, 3) uint8 sRGB, row 0 at the top."""
         ctx = self.ctx
-        program = self._program
+        shaded = mode == "shaded"
         model_view = framing.view_matrix() @ framing.model_matrix(degrees)
-        normal_matrix = np.linalg.inv(model_view[:3, :3]).T
-        projection = _FLIP_Y @ framing.projection_matrix()
         # GLSL matrices are column-major: transpose numpy's row-major layout.
-        program["u_model_view"].write(model_view.T.astype("f4").tobytes())
-        program["u_projection"].write(projection.T.astype("f4").tobytes())
-        program["u_normal_matrix"].write(normal_matrix.T.astype("f4").tobytes())
-        program["u_shaded"].value = mode == "shaded"
-        program["u_light_position"].value = tuple(framing.light_position)
-        program["u_light_direction"].value = tuple(framing.light_direction)
-        program["u_cos_inner"].value = float(np.cos(np.radians(framing.cone_inner)))
-        program["u_cos_outer"].value = float(np.cos(np.radians(framing.cone_outer)))
+        frame_uniforms: dict[str, bytes] = {
+            "u_model_view": model_view.T.astype("f4").tobytes(),
+            "u_projection": (_FLIP_Y @ framing.projection_matrix()).T.astype("f4").tobytes(),
+            "u_normal_matrix": np.linalg.inv(model_view[:3, :3]).astype("f4").tobytes(),
+            "u_light_position": framing.light_position.astype("f4").tobytes(),
+            "u_light_direction": framing.light_direction.astype("f4").tobytes(),
+            "u_cos_inner": np.float32(np.cos(np.radians(framing.cone_inner))).tobytes(),
+            "u_cos_outer": np.float32(np.cos(np.radians(framing.cone_outer))).tobytes(),
+        }
 
         self._draw_fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
@@ -178,19 +221,20 @@ class FrameRenderer:
         ctx.front_face = "cw"
         self._draw_fbo.clear(*self._clear, 1.0, depth=1.0)
         for batch in self._batches:
+            vao = self._vertex_array(batch, shaded)
+            program = vao.program
+            for name, data in frame_uniforms.items():
+                if name in program:
+                    program[name].write(data)
             material = self.model.materials[batch.material]
             program["u_base_color"].value = tuple(float(c) for c in material.base_color)
-            # Ns < 1 (fuze's "Ks 1, Ns 0") would spread a highlight over the whole lit side;
-            # such a material is treated as matte, as Blender's importer does.
-            specular = material.specular if material.shininess >= 1 else (0.0, 0.0, 0.0)
-            program["u_specular"].value = tuple(float(c) for c in specular)
-            program["u_shininess"].value = float(material.shininess)
-            program["u_uv_transform"].write(material.uv_transform.T.astype("f4").tobytes())
-            texture = self._gpu_textures.get(id(material.texture)) if material.texture else None
-            program["u_has_texture"].value = texture is not None
-            if texture is not None:
-                texture.use(0)
-            batch.vao.render(moderngl.TRIANGLES)
+            if batch.specular and shaded:
+                program["u_specular"].value = tuple(float(c) for c in material.specular)
+                program["u_shininess"].value = float(material.shininess)
+            if batch.textured:
+                program["u_uv_transform"].write(material.uv_transform.T.astype("f4").tobytes())
+                self._gpu_textures[id(material.texture)].use(0)
+            vao.render(moderngl.TRIANGLES)
         ctx.front_face = "ccw"
         if self._read_fbo is not self._draw_fbo:
             ctx.copy_framebuffer(self._read_fbo, self._draw_fbo)
@@ -201,10 +245,14 @@ class FrameRenderer:
 
     def release(self) -> None:
         for batch in self._batches:
-            batch.vao.release()
+            for vao in batch.vaos.values():
+                vao.release()
+            batch.vbo.release()
+            batch.ibo.release()
         for texture in self._gpu_textures.values():
             texture.release()
         if self._read_fbo is not self._draw_fbo:
             self._read_fbo.release()
         self._draw_fbo.release()
-        self._program.release()
+        for program in self._programs.values():
+            program.release()
