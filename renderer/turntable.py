@@ -208,11 +208,13 @@ def render_turntables(model_or_path: Model | str | Path, modes: Sequence[str] = 
     sidecars = []
     with _frame_renderer(prepared, backend) as renderer, \
             Progress(len(angles) * len(modes), "rendering", enabled=progress) as bar:
+        # ClipWriter copies each frame into its queue, so one readback buffer serves them all.
+        frame = np.empty((prepared.scene.height, prepared.scene.width, 3), np.uint8)
         for mode, clip in zip(modes, outputs, strict=True):
             with ClipWriter(clip, prepared.scene.width, prepared.scene.height,
                             prepared.scene.fps, codec=codec, crf=crf, preset=preset) as writer:
                 for degrees in angles:
-                    writer.write(renderer.render(prepared.framing, float(degrees), mode))
+                    writer.write(renderer.render(prepared.framing, float(degrees), mode, frame))
                     bar.update(status=mode)
             info = _sidecar(prepared, renderer, mode, clip, codec, crf, writer.frames_written)
             write_text_atomic(sidecar_path(clip), json.dumps(info, indent=2) + "\n")

@@ -107,7 +107,7 @@ class FrameRenderer:
                                            (int(image.shape[1]), int(image.shape[0]))))
         # GL's first row is t = 0, the bottom of the image in our UV convention.
         data = np.ascontiguousarray(image[::-1])
-        gpu = self.ctx.texture((data.shape[1], data.shape[0]), 4, data.tobytes(),
+        gpu = self.ctx.texture((data.shape[1], data.shape[0]), 4, data,
                                internal_format=_GL_SRGB8_ALPHA8)
         gpu.build_mipmaps()
         gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
@@ -134,8 +134,8 @@ class FrameRenderer:
         specular = (bool(self.scene.light.specular) and material.shininess >= 1
                     and bool(np.any(material.specular > 0)))
         return _Batch(
-            vbo=self.ctx.buffer(vertex.tobytes()),
-            ibo=self.ctx.buffer(np.ascontiguousarray(mesh.faces, dtype=np.uint32).tobytes()),
+            vbo=self.ctx.buffer(vertex),
+            ibo=self.ctx.buffer(np.ascontiguousarray(mesh.faces, dtype=np.uint32)),
             material=mesh.material,
             textured=material.texture is not None and id(material.texture) in self._gpu_textures
             and mesh.uvs is not None,
