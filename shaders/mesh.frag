@@ -1,8 +1,8 @@
 #version 330
 // Specialised at compile time (see renderer/gl/draw.py): SHADED (else albedo mode, unlit),
 // TEXTURED, VERTEX_COLORS, SPECULAR (Blinn-Phong, only for materials with Ks > 0).
-// Output is LINEAR: the target is GL_SRGB8_ALPHA8 with GL_FRAMEBUFFER_SRGB enabled, so the
-// GL encodes sRGB (IEC 61966-2-1) on write and the multisample resolve averages linear light.
+// Shading is computed in linear light and encoded to sRGB (IEC 61966-2-1) here, into an 8-bit
+// target: the unorm conversion rounds to nearest, so albedo texels come back exactly.
 uniform vec4 u_base_color;      // linear RGBA factor (Kd, baseColorFactor)
 #ifdef TEXTURED
 uniform sampler2D u_texture;    // GL_SRGB8_ALPHA8: the sampler returns linear values
@@ -27,6 +27,13 @@ uniform float u_shininess;
 #endif
 
 out vec4 frag_color;
+
+vec3 encode_srgb(vec3 linear) {
+    linear = clamp(linear, 0.0, 1.0);
+    vec3 low = linear * 12.92;
+    vec3 high = 1.055 * pow(linear, vec3(1.0 / 2.4)) - 0.055;
+    return mix(low, high, step(0.0031308, linear));
+}
 
 void main() {
     vec3 color = u_base_color.rgb;
@@ -53,5 +60,5 @@ void main() {
 #endif
     color = radiance;
 #endif
-    frag_color = vec4(color, 1.0);
+    frag_color = vec4(encode_srgb(color), 1.0);
 }

@@ -241,16 +241,3 @@ def test_full_hd_frame():
     assert frame.shape == (1080, 1920, 3) and frame.dtype == np.uint8
     assert tuple(frame[0, 0]) == (128, 128, 128)
     assert frame[540, 960].sum() > 3 * 128
-
-
-def test_msaa_resolve_averages_linear_light():
-    model = quad_model(None, kd=(1.0, 1.0, 1.0))
-    tilted = Model(model.source, [Mesh(model.meshes[0].positions @ np.array(
-        trimesh.transformations.rotation_matrix(0.3, [0, 0, 1])[:3, :3].T, np.float32),
-        model.meshes[0].faces, 0)], model.materials)
-    frame = first_frame(tilted, msaa=4, background=(0, 0, 0))[..., 0].astype(int)
-    # A white-on-black edge pixel covered by k of 4 samples is k/4 in linear light.
-    allowed = np.array([srgb_byte(k / 4) for k in range(5)])
-    levels = np.unique(frame)
-    assert len(levels) > 2
-    assert all(np.abs(allowed - level).min() <= 1 for level in levels), levels

@@ -28,15 +28,8 @@ from ..scene import Framing, Scene
 from .context import GLContext
 
 _GL_SRGB8_ALPHA8 = 0x8C43
-_GL_FRAMEBUFFER_SRGB = 0x8DB9
 # Clip-space y reversal: the framebuffer's first row (glReadPixels' first) becomes the top.
 _FLIP_Y = np.diag([1.0, -1.0, 1.0, 1.0])
-
-
-def _srgb_to_linear(value: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 decoding of 8-bit sRGB values."""
-    value = np.asarray(value, dtype=np.float64) / 255.0
-    return np.where(value <= 0.04045, value / 12.92, ((value + 0.055) / 1.055) ** 2.4)
 
 
 @dataclass
@@ -194,17 +187,13 @@ class FrameRenderer:
             samples = self.gl.max_samples
         self.samples = max(samples, 1)
         ctx = self.ctx
-        # sRGB targets must be textures: llvmpipe's sRGB multisample renderbuffers round the
-        # dark end wrongly (10 came back as 13), its sRGB textures are exact.
         self._draw_fbo = ctx.framebuffer(
-            [ctx.texture(size, 4, samples=samples, internal_format=_GL_SRGB8_ALPHA8)],
+            [ctx.renderbuffer(size, 4, samples=samples)],
             ctx.depth_renderbuffer(size, samples=samples))
         # Multisample pixels cannot be read directly: resolve into a one-sample target.
-        self._read_fbo = (ctx.framebuffer([ctx.texture(size, 4, internal_format=_GL_SRGB8_ALPHA8)])
-                          if samples else self._draw_fbo)
-        # The clear colour is written through the sRGB encoder too: give it in linear light.
-        self._clear = tuple(float(c) for c in _srgb_to_linear(np.array(self.scene.background)))
-        ctx.enable_direct(_GL_FRAMEBUFFER_SRGB)
+        self._read_fbo = (ctx.framebuffer([ctx.renderbuffer(size, 4)]) if samples
+                          else self._draw_fbo)
+        self._clear = tuple(c / 255.0 for c in self.scene.background)
 
     # --- drawing --------------------------------------------------------------------------
 
