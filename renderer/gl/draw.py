@@ -6,9 +6,10 @@ into an 8-bit multisample target; a blit resolves it and the pixels are read bac
 mapping: values clip at 1.
 
 The resolve averages the samples of an edge pixel in sRGB space, as ordinary 8-bit
-framebuffers do. Resolving in linear light needs a half-float target and a resolve shader,
-which measured 2.3x slower per frame on llvmpipe (clearing a half-float 4x target costs 4x an
-8-bit one, and a texelFetch resolve pass 3x a blit); only anti-aliased edge pixels differ.
+framebuffers do. Two linear-light resolves were measured on llvmpipe and rejected for speed:
+a half-float target with a resolve shader (2.3x slower per frame), and an sRGB multisample
+texture with GL_FRAMEBUFFER_SRGB (exact, but 10-25 % slower: bench/render.py gave 0.66-0.78
+of the bare loop against 0.78-1.11). Only anti-aliased edge pixels differ.
 
 Rows come back top-first because the projection flips y (with the front-face winding flipped
 to match), so no copy is spent reversing rows.
