@@ -18,7 +18,14 @@ from .geometry import file_normals, welded_vertex_normals
 from .hashing import file_sha256
 from .model import Model
 from .progress import Progress
-from .scene import Framing, Scene, fit_framing, load_scene, turntable_angles
+from .scene import (
+    Framing,
+    Scene,
+    apply_overrides,
+    fit_framing,
+    load_scene,
+    turntable_angles,
+)
 
 MODES = ("shaded", "albedo")
 
@@ -42,8 +49,6 @@ def _as_model(model_or_path: Model | str | Path, texture: str | Path | None,
 
 def _as_scene(scene: Scene | str | Path | None, overrides: dict[str, Any]) -> Scene:
     if isinstance(scene, Scene):
-        from .scene import apply_overrides
-
         return apply_overrides(scene, **overrides)
     return load_scene(scene, **overrides)
 

@@ -535,20 +535,15 @@ def test_real_assets_keep_every_material(tmp_path, name, options):
 
 @needs_shared
 def test_bob_simplified_half_renders_close_to_reference(tmp_path):
-    turntable = pytest.importorskip("renderer.turntable")
+    from renderer.turntable import turntable_frames
+
     src = ASSETS / "bob" / "bob_tri.obj"
     record = distort(src, tmp_path / "si", simplify=0.5)
     v0, v1 = record["input"]["vertices"], record["output"]["vertices"]
     assert abs(v1 - 0.5 * v0) <= 0.02 * v0
     opts = {"width": 128, "height": 128, "duration": 1, "fps": 1}
-    try:
-        ref = next(iter(turntable.turntable_frames(src, "albedo", **opts)))
-        dis = next(iter(turntable.turntable_frames(tmp_path / "si" / "bob_tri.obj", "albedo",
-                                                   **opts)))
-    except Exception as exc:  # no OpenGL context on this machine
-        if "context" in str(exc).lower() or "egl" in str(exc).lower():
-            pytest.skip(f"no OpenGL context: {exc}")
-        raise
+    ref = next(iter(turntable_frames(src, "albedo", **opts)))
+    dis = next(iter(turntable_frames(tmp_path / "si" / "bob_tri.obj", "albedo", **opts)))
     diff = np.abs(ref.astype(np.float64) - dis.astype(np.float64))
     psnr = 10 * np.log10(255.0**2 / max(float(np.mean(diff**2)), 1e-12))
     # If the UVs had not survived, the texture would land scrambled (about 18 dB for bob).

@@ -26,6 +26,16 @@ CHANNELS = ("y", "rgb")
 _READ_AHEAD = 4  # decoded frames buffered per clip
 
 
+def _check_complete(path: Path, info: VideoInfo) -> None:
+    """A clip whose header promises more frames than can be read is truncated or corrupt."""
+    assert info.frames is not None
+    expected = info.header_frames
+    if expected is not None and info.frames < expected - 1:
+        raise RendererError(f"{path}: only {info.frames} frames readable but its header says "
+                            f"{info.duration:.2f} s ({expected} frames): truncated or "
+                            f"corrupt file")
+
+
 def _reader(path: Path, kind: str, info: VideoInfo, out: queue.Queue[Any],
             stop: threading.Event) -> None:
     """Decode ``path`` into ``out``; an exception or None marks the end."""
@@ -154,20 +164,10 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
         if (info.width, info.height) != (ref_info.width, ref_info.height):
             raise RendererError(f"{p}: frame size {info.width}x{info.height} differs from the "
                                 f"reference {ref_path} ({ref_info.width}x{ref_info.height})")
-    assert ref_info.frames is not None
-    expected = ref_info.header_frames
-    if expected is not None and ref_info.frames < expected - 1:
-        raise RendererError(f"{ref_path}: only {ref_info.frames} frames readable but its header "
-                            f"says {ref_info.duration:.2f} s ({expected} frames): truncated or "
-                            f"corrupt file")
+    _check_complete(ref_path, ref_info)
     n = ref_info.frames
     for p, info in zip(dist_paths, infos, strict=True):
-        assert info.frames is not None
-        expected = info.header_frames
-        if expected is not None and info.frames < expected - 1:
-            raise RendererError(f"{p}: only {info.frames} frames readable but its header says "
-                                f"{info.duration:.2f} s ({expected} frames): truncated or "
-                                f"corrupt file")
+        _check_complete(p, info)
         if info.frames != ref_info.frames:
             if not truncate:
                 raise RendererError(f"{p}: {info.frames} frames but the reference {ref_path} "
