@@ -15,10 +15,12 @@ Codecs:
 * ``png``: a folder of ``frame_00000.png``, ``frame_00001.png``...
 
 Decoding (``probe``, ``iter_frames``): one ffmpeg process per clip writes raw frames to a pipe.
-``kind="y"`` yields luma. For YUV clips it is the Y plane exactly as stored: ffmpeg decodes to
-the stream's own pixel format and we slice the Y plane from the raw buffer. Asking ffmpeg for
-``-pix_fmt gray`` would not do: it expands limited range (16-235) to full range (verified on
-ffmpeg 9: only 0.3 % of samples survive unchanged). For RGB clips (libx264rgb, FFV1 RGB, PNG)
+``kind="y"`` yields luma. For YUV clips it is the Y plane exactly as stored: ffmpeg's
+``extractplanes=y`` filter copies the decoded plane out as ``gray`` (bit-exact, tested), so
+no range or matrix conversion happens and only a third of a 4:2:0 frame crosses the pipe.
+Asking ffmpeg to convert to ``-pix_fmt gray`` instead would not do: its scaler expands
+limited range (16-235) to full range (verified on ffmpeg 9: only 0.3 % of samples survive
+unchanged). For RGB clips (libx264rgb, FFV1 RGB, PNG)
 luma is ``0.299 R + 0.587 G + 0.114 B`` (ITU-R BT.601 luma weights), as float32 without
 rounding.
 """
@@ -34,12 +36,14 @@ import subprocess
 import sys
 import tempfile
 import threading
+import weakref
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO
 
 import numpy as np
 
@@ -54,23 +58,9 @@ BT601_WEIGHTS = (0.299, 0.587, 0.114)
 PNG_PATTERN = "frame_%05d.png"
 _PNG_RE = re.compile(r"^frame_(\d{5,})\.png$")
 
-# Planar/semi-planar 8-bit formats whose first W*H bytes are the Y plane, with the size of
-# one whole frame as a function of (w, h).
-_YUV8_FRAME_BYTES: dict[str, Any] = {
-    "yuv420p": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
-    "yuvj420p": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
-    "nv12": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
-    "nv21": lambda w, h: w * h + 2 * ((w + 1) // 2) * ((h + 1) // 2),
-    "yuv422p": lambda w, h: w * h + 2 * ((w + 1) // 2) * h,
-    "yuvj422p": lambda w, h: w * h + 2 * ((w + 1) // 2) * h,
-    "yuv440p": lambda w, h: w * h + 2 * w * ((h + 1) // 2),
-    "yuvj440p": lambda w, h: w * h + 2 * w * ((h + 1) // 2),
-    "yuv444p": lambda w, h: 3 * w * h,
-    "yuvj444p": lambda w, h: 3 * w * h,
-    "yuv411p": lambda w, h: w * h + 2 * ((w + 3) // 4) * h,
-    "yuv410p": lambda w, h: w * h + 2 * ((w + 3) // 4) * ((h + 3) // 4),
-    "gray": lambda w, h: w * h,
-}
+# 8-bit formats whose Y plane ffmpeg's extractplanes filter copies out untouched.
+_YUV8_FMTS = {"yuv420p", "yuvj420p", "nv12", "nv21", "yuv422p", "yuvj422p", "yuv440p",
+              "yuvj440p", "yuv444p", "yuvj444p", "yuv411p", "yuv410p", "gray"}
 # Formats that store R, G, B (any order or packing); decoded to rgb24 losslessly.
 _RGB_FMTS = {"rgb24", "bgr24", "rgba", "bgra", "argb", "abgr", "rgb0", "bgr0", "0rgb", "0bgr",
              "gbrp", "gbrap", "pal8", "rgb48be", "rgb48le", "rgba64be", "rgba64le", "gbrp16le",
@@ -389,6 +379,27 @@ def _count_packets(path: Path) -> int:
     return int(counts[-1])
 
 
+class _FramePool:
+    """Frame buffers that go back to the pool once no array refers to them any more.
+
+    A fresh multi-megabyte buffer per frame costs a page fault per 4 KiB page when the pipe
+    fills it (glibc maps big allocations anew each time): ~1000 faults per 1080p frame pair.
+    """
+
+    def __init__(self, size: int, keep: int = 16) -> None:
+        self.size = size
+        self._free: deque[bytearray] = deque(maxlen=keep)
+
+    def array(self) -> np.ndarray:
+        try:
+            buffer = self._free.pop()
+        except IndexError:
+            buffer = bytearray(self.size)
+        array = np.frombuffer(buffer, np.uint8)
+        weakref.finalize(array, self._free.append, buffer)
+        return array
+
+
 def _read_exact(stream: IO[bytes], buf: memoryview) -> int:
     got = 0
     while got < len(buf):
@@ -401,7 +412,8 @@ def _read_exact(stream: IO[bytes], buf: memoryview) -> int:
 
 def iter_frames(path: Path | str, kind: str = "y", *,
                 info: VideoInfo | None = None) -> Iterator[np.ndarray]:
-    """Yield the frames of a clip one at a time, each a fresh array.
+    """Yield the frames of a clip one at a time, each its own array (a buffer is reused only
+    once the caller has dropped every array that refers to it).
 
     ``kind="y"``: (H, W) luma — uint8 Y plane as stored for YUV clips, float32 BT.601 luma
     for RGB clips. ``kind="rgb"``: (H, W, 3) uint8 (YUV clips are converted by ffmpeg using
@@ -413,16 +425,20 @@ def iter_frames(path: Path | str, kind: str = "y", *,
     path = Path(path)
     info = info or probe(path)
     w, h = info.width, info.height
-    slice_y = kind == "y" and not info.is_rgb
-    if slice_y:
-        if info.pix_fmt not in _YUV8_FRAME_BYTES:
+    stored_y = kind == "y" and not info.is_rgb
+    if stored_y:
+        if info.pix_fmt not in _YUV8_FMTS:
             raise RendererError(f"{path}: pixel format {info.pix_fmt} is not supported for "
                                 f"luma scoring (8-bit YUV or RGB only)")
-        out_fmt, frame_bytes = info.pix_fmt, _YUV8_FRAME_BYTES[info.pix_fmt](w, h)
+        # Only the Y plane crosses the pipe; the input is already gray when it has no chroma.
+        out_args = ["-pix_fmt", "gray"]
+        if info.pix_fmt != "gray":
+            out_args = ["-vf", "extractplanes=y", *out_args]
+        frame_bytes = w * h
     else:
-        out_fmt, frame_bytes = "rgb24", 3 * w * h
+        out_args, frame_bytes = ["-pix_fmt", "rgb24"], 3 * w * h
     cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-xerror",
-           *_input_args(path), "-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", out_fmt, "pipe:1"]
+           *_input_args(path), "-map", "0:v:0", *out_args, "-f", "rawvideo", "pipe:1"]
     with tempfile.TemporaryFile() as err:
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, bufsize=0)
@@ -431,9 +447,10 @@ def iter_frames(path: Path | str, kind: str = "y", *,
         assert proc.stdout is not None
         _widen_pipe(proc.stdout.fileno())
         index = 0
+        pool = _FramePool(frame_bytes)
         try:
             while True:
-                raw = np.empty(frame_bytes, np.uint8)
+                raw = pool.array()
                 got = _read_exact(proc.stdout, memoryview(raw))
                 if got == 0:
                     break
@@ -441,8 +458,8 @@ def iter_frames(path: Path | str, kind: str = "y", *,
                     proc.wait()
                     raise RendererError(f"{path}: decoding broke at frame {index} "
                                         f"(truncated frame: {_ffmpeg_reason(err)})")
-                if slice_y:
-                    yield raw[: w * h].reshape(h, w)
+                if stored_y:
+                    yield raw.reshape(h, w)
                 elif kind == "y":
                     yield rgb_to_luma(raw.reshape(h, w, 3))
                 else:

@@ -15,7 +15,7 @@ from scipy.ndimage import gaussian_filter
 from scipy.signal import correlate2d
 
 from renderer.metrics import msssim, psnr, score_clips, video_dct
-from renderer.metrics.dct import MPEG2_INTRA_QUANT, block_dct, dct_matrix
+from renderer.metrics.dct import MPEG2_INTRA_QUANT, block_dct, dct_matrix, jnd, video_dct_many
 from renderer.metrics.msssim import min_size
 from renderer.video import ffmpeg_exe, iter_frames
 
@@ -212,6 +212,22 @@ def test_dct_monotone_in_noise_and_blur() -> None:
     assert all(x < y for x, y in zip(noisy, noisy[1:], strict=False)), noisy
     blurred = [video_dct(a, gaussian_filter(a, s)) for s in (0.5, 1.0, 2.0, 3.0)]
     assert all(x < y for x, y in zip(blurred, blurred[1:], strict=False)), blurred
+
+
+def test_dct_many_equals_whole_frame_pooling() -> None:
+    # Strip-wise pooling against several distorted frames must equal the definition applied
+    # to whole frames: D = |JND_ref - JND_dist| over all AC coefficients, 1000 mean + 5 max.
+    # 157 rows = 19 whole block rows, not a multiple of the strip height.
+    a = _textured(157, 110, seed=11).astype(np.float64)
+    rng = np.random.default_rng(12)
+    dists = [np.clip(a + rng.normal(0, s, a.shape), 0, 255) for s in (2.0, 9.0, 30.0)]
+    want = []
+    for d in dists:
+        diff = np.abs(jnd(a).astype(np.float64) - jnd(d)).reshape(-1, 64)
+        assert not diff[:, 0].any()
+        want.append(1000 * diff.sum() / (diff.shape[0] * 63) + 5 * diff.max())
+    np.testing.assert_allclose(video_dct_many(a, dists), want, rtol=1e-6)
+    assert video_dct_many(a, dists)[1] == pytest.approx(video_dct(a, dists[1]), rel=1e-12)
 
 
 def test_dct_ignores_partial_edge_blocks() -> None:

@@ -95,6 +95,26 @@ def test_h264_y_plane_as_stored_and_bt709(tmp_path: Path) -> None:
         assert np.abs(rgb.astype(int) - np.array(c)).max() <= 3
 
 
+@pytest.mark.parametrize("pix_fmt", ["yuv420p", "yuv444p", "yuvj420p"])
+def test_y_plane_equals_raw_decoded_plane(tmp_path: Path, pix_fmt: str) -> None:
+    # The Y plane sliced from ffmpeg's raw output in the stream's own format is the stored
+    # plane by definition; iter_frames must return exactly those bytes, for noisy content too.
+    src = tmp_path / f"{pix_fmt}.mp4"
+    subprocess.run([ffmpeg_exe(), "-v", "error", "-f", "lavfi", "-i",
+                    "testsrc2=size=96x64:rate=30,noise=alls=30:allf=t", "-frames:v", "5",
+                    "-c:v", "libx264", "-preset", "ultrafast", "-pix_fmt", pix_fmt, str(src)],
+                   check=True)
+    raw = subprocess.run([ffmpeg_exe(), "-v", "error", "-i", str(src), "-f", "rawvideo",
+                          "-pix_fmt", pix_fmt, "-"], check=True, capture_output=True).stdout
+    frame_bytes = len(raw) // 5
+    want = [np.frombuffer(raw[i * frame_bytes:i * frame_bytes + 96 * 64], np.uint8)
+            .reshape(64, 96) for i in range(5)]
+    got = list(iter_frames(src, "y"))
+    assert len(got) == 5
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+
+
 def test_h264_odd_size_rejected_up_front(tmp_path: Path) -> None:
     with pytest.raises(RendererError, match="even for h264"):
         ClipWriter(tmp_path / "odd.mp4", 65, 48, 30, "h264")

@@ -17,6 +17,11 @@ For 8x8 blocks b of the (luma) frame and AC frequencies (u, v) != (0, 0):
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
 import numpy as np
 
 # ISO/IEC 13818-2 (MPEG-2 video), 6.3.11: default intra_quantiser_matrix, rows = vertical
@@ -56,56 +61,110 @@ def dct_matrix(n: int = BLOCK) -> np.ndarray:
 _KRON = np.kron(dct_matrix(), dct_matrix()).T.astype(np.float32)
 
 
-def block_dct(frame: np.ndarray) -> np.ndarray:
-    """Orthonormal 8x8 DCT of every whole block: float32 array (Hb, Wb, 8, 8) indexed
-    [block row, block column, u, v]. A partial block row/column at the bottom/right edge
-    is ignored (frames whose sides are multiples of 8 lose nothing)."""
+def _blocks(frame: np.ndarray) -> tuple[np.ndarray, int, int]:
     h, w = frame.shape
     hb, wb = h // BLOCK, w // BLOCK
     if hb == 0 or wb == 0:
         raise ValueError(f"frame {w}x{h} is smaller than one 8x8 block")
-    blocks = frame[: hb * BLOCK, : wb * BLOCK].reshape(hb, BLOCK, wb, BLOCK)
-    rows = np.ascontiguousarray(blocks.transpose(0, 2, 1, 3), dtype=np.float32)
-    return (rows.reshape(-1, BLOCK * BLOCK) @ _KRON).reshape(hb, wb, BLOCK, BLOCK)
+    return frame[: hb * BLOCK, : wb * BLOCK].reshape(hb, BLOCK, wb, BLOCK), hb, wb
 
 
-def jnd(frame: np.ndarray, *, dc_ref: float = DC_REF, exponent: float = EXPONENT,
-        dc_min: float = DC_MIN, qmatrix: np.ndarray = MPEG2_INTRA_QUANT,
-        q_norm: float = Q_NORM) -> np.ndarray:
-    """AC coefficients of ``frame`` in JND units (DC positions set to 0), shape (Hb,Wb,8,8).
+def _dct_rows(blocks: np.ndarray, gather: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """DCT of (Hb, 8, Wb, 8) ``blocks`` into ``out`` (>= Hb*Wb rows of 64), using ``gather``
+    (as large) for the blocks as float32 rows; returns the filled part of ``out``."""
+    hb, _, wb, _ = blocks.shape
+    rows = gather[: hb * wb]
+    np.copyto(rows.reshape(hb, wb, BLOCK, BLOCK), blocks.transpose(0, 2, 1, 3),
+              casting="unsafe")
+    return np.matmul(rows, _KRON, out=out[: hb * wb])
 
-    LC = C / DC * (DC / dc_ref)^exponent = C * DC^(exponent - 1) / dc_ref^exponent, then
-    JND = LC * q_norm / Q(u, v).
-    """
-    c = block_dct(frame)
-    flat = c.reshape(-1, BLOCK * BLOCK)
+
+def block_dct(frame: np.ndarray) -> np.ndarray:
+    """Orthonormal 8x8 DCT of every whole block: float32 array (Hb, Wb, 8, 8) indexed
+    [block row, block column, u, v]. A partial block row/column at the bottom/right edge
+    is ignored (frames whose sides are multiples of 8 lose nothing)."""
+    blocks, hb, wb = _blocks(frame)
+    gather, out = (np.empty((hb * wb, BLOCK * BLOCK), np.float32) for _ in range(2))
+    return _dct_rows(blocks, gather, out).reshape(hb, wb, BLOCK, BLOCK)
+
+
+def _jnd_rows(blocks: np.ndarray, gather: np.ndarray, out: np.ndarray, *,
+              dc_ref: float = DC_REF, exponent: float = EXPONENT, dc_min: float = DC_MIN,
+              qmatrix: np.ndarray = MPEG2_INTRA_QUANT, q_norm: float = Q_NORM) -> np.ndarray:
+    flat = _dct_rows(blocks, gather, out)
     dc = np.maximum(flat[:, 0].astype(np.float64), dc_min)
     scale = (dc ** (exponent - 1.0) / dc_ref ** exponent).astype(np.float32)
     weight = (q_norm / np.asarray(qmatrix, dtype=np.float64)).astype(np.float32).ravel()
     weight[0] = 0.0  # DC is not compared
     flat *= scale[:, None]
     flat *= weight[None, :]
-    return c
+    return flat
 
 
-def dct_from_jnd(jnd_ref: np.ndarray, jnd_dist: np.ndarray, *,
-                 mean_weight: float = MEAN_WEIGHT, max_weight: float = MAX_WEIGHT) -> float:
-    """Pool |JND_ref - JND_dist| over the AC coefficients: mean_weight*mean + max_weight*max."""
-    d = np.subtract(jnd_ref, jnd_dist)
-    np.abs(d, out=d)
-    n_ac = d.size // (BLOCK * BLOCK) * (BLOCK * BLOCK - 1)
-    mean = float(d.sum(dtype=np.float64)) / n_ac
-    return mean_weight * mean + max_weight * float(d.max())
+def jnd(frame: np.ndarray, **params: Any) -> np.ndarray:
+    """AC coefficients of ``frame`` in JND units (DC positions set to 0), shape (Hb,Wb,8,8).
+
+    LC = C / DC * (DC / dc_ref)^exponent = C * DC^(exponent - 1) / dc_ref^exponent, then
+    JND = LC * q_norm / Q(u, v). Keyword arguments: dc_ref, exponent, dc_min, qmatrix,
+    q_norm.
+    """
+    blocks, hb, wb = _blocks(frame)
+    gather, out = (np.empty((hb * wb, BLOCK * BLOCK), np.float32) for _ in range(2))
+    return _jnd_rows(blocks, gather, out, **params).reshape(hb, wb, BLOCK, BLOCK)
 
 
-def video_dct(reference: np.ndarray, distorted: np.ndarray, **params: float) -> float:
+_STRIP_BLOCKS = 8  # block rows per strip: a strip's coefficients (~0.5 MB) stay in L2 cache
+_scratch = threading.local()
+
+
+def _strip_work(blocks_per_strip: int) -> np.ndarray:
+    """This thread's four work arrays (gather, JND ref, JND dist, |difference|) for strips of
+    ``blocks_per_strip`` blocks, reused from frame to frame: fresh half-megabyte arrays would
+    be mapped anew by glibc and page-fault on every strip."""
+    work = getattr(_scratch, "work", None)
+    if work is None or work.shape[1] != blocks_per_strip:
+        work = _scratch.work = np.empty((4, blocks_per_strip, BLOCK * BLOCK), np.float32)
+    return work
+
+
+def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
+                   mean_weight: float = MEAN_WEIGHT, max_weight: float = MAX_WEIGHT,
+                   **jnd_params: Any) -> list[float]:
+    """Video-DCT value of ``reference`` against each frame of ``distorted``.
+
+    D = |JND_ref - JND_dist| over the AC coefficients, pooled as
+    ``mean_weight * mean(D) + max_weight * max(D)``. The frame is processed in strips of
+    block rows, the reference's JNDs computed once per strip for all distorted frames:
+    whole-frame coefficient arrays would not fit in cache.
+    """
+    for d in distorted:
+        if d.shape != reference.shape:
+            raise ValueError(f"frames must be equal 2-D shapes, got {reference.shape} and "
+                             f"{d.shape}")
+    ref_blocks, hb, wb = _blocks(reference)
+    dist_blocks = [_blocks(d)[0] for d in distorted]
+    gather, jnd_ref, jnd_dist, diff = _strip_work(_STRIP_BLOCKS * wb)
+    sums = [0.0] * len(distorted)
+    peaks = [0.0] * len(distorted)
+    for b0 in range(0, hb, _STRIP_BLOCKS):
+        rows = slice(b0, b0 + _STRIP_BLOCKS)
+        ref = _jnd_rows(ref_blocks[rows], gather, jnd_ref, **jnd_params)
+        for k, blocks in enumerate(dist_blocks):
+            dist = _jnd_rows(blocks[rows], gather, jnd_dist, **jnd_params)
+            d = cv2.absdiff(ref, dist, dst=diff[: len(ref)])
+            sums[k] += cv2.sumElems(d)[0]
+            peaks[k] = max(peaks[k], cv2.minMaxLoc(d)[1])
+    n_ac = hb * wb * (BLOCK * BLOCK - 1)
+    return [mean_weight * total / n_ac + max_weight * peak
+            for total, peak in zip(sums, peaks, strict=True)]
+
+
+def video_dct(reference: np.ndarray, distorted: np.ndarray, **params: Any) -> float:
     """Video-DCT value of one frame pair (see the module docstring and docs/metrics.md).
 
     Keyword arguments: dc_ref, exponent, dc_min, qmatrix, q_norm (to ``jnd``) and
-    mean_weight, max_weight (to ``dct_from_jnd``).
+    mean_weight, max_weight (the pooling).
     """
-    if reference.shape != distorted.shape or reference.ndim != 2:
-        raise ValueError(f"frames must be equal 2-D shapes, got {reference.shape} and "
-                         f"{distorted.shape}")
-    pool = {k: params.pop(k) for k in ("mean_weight", "max_weight") if k in params}
-    return dct_from_jnd(jnd(reference, **params), jnd(distorted, **params), **pool)
+    if reference.ndim != 2:
+        raise ValueError(f"frames must be 2-D, got shape {reference.shape}")
+    return video_dct_many(reference, [distorted], **params)[0]

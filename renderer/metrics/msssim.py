@@ -21,8 +21,9 @@ then ``img(1:2:end, 1:2:end)``; an odd last row/column is averaged with itself).
 with beta = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333). The clamp at 0 is ours: msssim.m would
 return a complex number for a negative mean (anti-correlated images); 0 is the natural floor.
 
-Implementation: the separable 'valid' Gaussian filter is a banded matrix product computed
-block-wise with BLAS, in float32. The formulas are evaluated on u = x + y and v = x - y
+Implementation: the separable Gaussian is OpenCV's ``sepFilter2D`` (SIMD, float32), run on
+strips of rows that stay in cache and cropped to the 'valid' region: the border OpenCV pads
+is exactly the part cropped away. The formulas are evaluated on u = x + y and v = x - y
 (exact algebraic rewrite, see ``_scale_terms``), which needs four filtered maps instead of
 five; u is centred on the frames' global mean so that ``w * u^2 - mu_u^2`` loses little to
 float32 cancellation. Agreement with a float64 direct implementation: ~1e-7 (tests).
@@ -30,17 +31,16 @@ float32 cancellation. Agreement with a float64 direct implementation: ~1e-7 (tes
 
 from __future__ import annotations
 
-import functools
+import threading
 
+import cv2
 import numpy as np
-from numpy.lib.stride_tricks import as_strided
 
 WEIGHTS = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333)
 WINDOW = 11
 SIGMA = 1.5
 K1, K2, L = 0.01, 0.03, 255.0
-_BLOCK = 16  # output rows/columns per matmul block: fewest flops that BLAS still runs fast
-_STRIP = 48  # output rows per strip: ~12 maps of 48 x 1910 floats stay in L2/L3 cache
+_STRIP = 64  # output rows per strip: the dozen maps of a strip fit in a 2 MB L2 cache
 
 
 def gaussian_1d(size: int = WINDOW, sigma: float = SIGMA) -> np.ndarray:
@@ -62,77 +62,50 @@ def min_size(scales: int = len(WEIGHTS), window: int = WINDOW) -> int:
     return n
 
 
-@functools.lru_cache(maxsize=8)
-def _band(block: int, taps: bytes) -> np.ndarray:
-    """(block, block + k - 1) matrix whose rows are the kernel shifted by one sample."""
-    g = np.frombuffer(taps, dtype=np.float32)
-    t = np.zeros((block, block + len(g) - 1), np.float32)
-    for i in range(block):
-        t[i, i:i + len(g)] = g
-    return t
-
-
-def _filter_cols(x: np.ndarray, band: np.ndarray, out: np.ndarray) -> None:
-    """'valid' correlation along axis 1: out[:, c:c+B] = x[:, c:c+B+k-1] @ band.T for every
-    block of B output columns, as one batched matmul over strided views (no copies)."""
-    b, span = band.shape
-    h, w = x.shape
-    wo = w - span + b
-    nb = wo // b
-    it = x.itemsize
-    bt = band.T
-    if nb:
-        xv = as_strided(x, shape=(nb, h, span), strides=(b * it, x.strides[0], it))
-        ov = as_strided(out, shape=(nb, h, b), strides=(b * it, out.strides[0], it))
-        np.matmul(xv, bt, out=ov)
-    c = nb * b
-    if c < wo:
-        n = wo - c
-        np.matmul(x[:, c:], bt[:n + span - b, :n], out=out[:, c:])
-
-
-def _filter_rows(x: np.ndarray, band: np.ndarray, out: np.ndarray) -> None:
-    """'valid' correlation along axis 0, blocks of B output rows in one batched matmul."""
-    b, span = band.shape
-    h, w = x.shape
-    ho = h - span + b
-    nb = ho // b
-    if nb:
-        xv = as_strided(x, shape=(nb, span, w), strides=(b * x.strides[0], x.strides[0],
-                                                         x.itemsize))
-        np.matmul(band, xv, out=out[:nb * b].reshape(nb, b, w))
-    r = nb * b
-    if r < ho:
-        n = ho - r
-        np.matmul(band[:n, :n + span - b], x[r:], out=out[r:])
-
-
-def _valid_filter(x: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Separable 'valid' correlation of a 2-D float32 array with the 1-D kernel ``g``."""
-    x = np.ascontiguousarray(x, dtype=np.float32)
-    band = _band(_BLOCK, np.asarray(g, np.float32).tobytes())
-    k = len(g)
-    tmp = np.empty((x.shape[0], x.shape[1] - k + 1), np.float32)
-    _filter_cols(x, band, tmp)
-    out = np.empty((x.shape[0] - k + 1, tmp.shape[1]), np.float32)
-    _filter_rows(tmp, band, out)
-    return out
-
-
-def downsample(x: np.ndarray) -> np.ndarray:
+def downsample(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """2x2 average then keep every second sample, as msssim.m (odd edges averaged with
-    themselves, i.e. MATLAB's 'symmetric' padding)."""
+    themselves, i.e. MATLAB's 'symmetric' padding). float32 in and out (into ``out`` if
+    given)."""
     h, w = x.shape
     if h % 2 or w % 2:
-        x = np.pad(x, ((0, h % 2), (0, w % 2)), mode="edge")
-    pairs = x[0::2] + x[1::2]  # whole rows: contiguous and cheap
-    out = pairs[:, 0::2] + pairs[:, 1::2]
-    out *= np.float32(0.25)
-    return out
+        x = cv2.copyMakeBorder(x, 0, h % 2, 0, w % 2, cv2.BORDER_REPLICATE)
+    # INTER_AREA with an integer factor is the plain block mean.
+    return cv2.resize(x, ((w + 1) // 2, (h + 1) // 2), dst=out, interpolation=cv2.INTER_AREA)
+
+
+_scratch = threading.local()
+
+
+def _scale_maps(shape: tuple[int, int], scales: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """This thread's float32 u and v maps for every scale of ``shape``, kept for the next
+    frame (see ``_strip_maps``)."""
+    key = (shape, scales)
+    if getattr(_scratch, "key", None) != key:
+        maps = []
+        h, w = shape
+        for _ in range(scales):
+            maps.append((np.empty((h, w), np.float32), np.empty((h, w), np.float32)))
+            h, w = (h + 1) // 2, (w + 1) // 2
+        _scratch.key, _scratch.maps, _scratch.strips = key, maps, {}
+    return _scratch.maps
+
+
+def _strip_maps(rows: int, width: int) -> np.ndarray:
+    """This thread's six (rows, width) float32 work maps for one strip width.
+
+    Every map is reused from strip to strip and frame to frame. Allocating them afresh
+    costs more than it seems: glibc hands large blocks freed by worker threads back to the
+    kernel, and touching them again page-faults (measured: ~2800 faults per 1080p frame,
+    10 % of the scorer's CPU time).
+    """
+    strips = _scratch.strips
+    if width not in strips:
+        strips[width] = np.empty((6, rows, width), np.float32)
+    return strips[width]
 
 
 def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: float,
-                 offset: float, last: bool, want_sse: bool = False) -> tuple[float, float]:
+                 offset: float, last: bool) -> float:
     """Mean cs (or, at the last scale, mean ssim) from u = x + y - 2 offset, v = x - y.
 
     With sigma_u^2 = sigma_x^2 + sigma_y^2 + 2 sigma_xy and sigma_v^2 = sigma_x^2 +
@@ -141,86 +114,59 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
     mu_u = mu_x + mu_y, mu_v = mu_x - mu_y the luminance term is
     (mu_u^2 - mu_v^2 + 2 C1) / (mu_u^2 + mu_v^2 + 2 C1).
 
-    The frame is processed in strips of output rows so that the dozen temporary maps stay
-    in cache. Also returns sum(v^2) (the SSE of x - y) when ``want_sse``.
+    Each strip of output rows filters its rows plus the k - 1 rows the window reaches
+    beyond them; OpenCV's padded border falls entirely in the part cropped away (rows here,
+    columns at the sum). Filtering -u^2 lets ``accumulateSquare`` form -sigma_u^2 =
+    mu_u^2 - w*u^2 in place, one pass instead of a product and a difference. Every OpenCV
+    call writes into a work map (``dst``): whole rows only, so each view is contiguous and
+    OpenCV writes into it rather than into a copy.
     """
     k = len(g)
-    band = _band(_BLOCK, g.tobytes())
+    r = k // 2
     h, w = u.shape
     ho, wo = h - k + 1, w - k + 1
-    rows = min(_STRIP, ho)
-    span = rows + k - 1
-    f32 = np.float32
-    sq = np.empty((span, w), f32)
-    vbuf = [np.empty((rows, w), f32) for _ in range(4)]
-    mu, mv, su, sv, num = (np.empty((rows, wo), f32) for _ in range(5))
-    two_c1, two_c2, two_off = f32(2.0 * c1), f32(2.0 * c2), f32(2.0 * offset)
+    work = _strip_maps(_STRIP + k - 1, w)
     total = 0.0
-    sse = 0.0
-    for r0 in range(0, ho, rows):
-        n = min(rows, ho - r0)
+    for r0 in range(0, ho, _STRIP):
+        n = min(_STRIP, ho - r0)
         m = n + k - 1
         us, vs = u[r0:r0 + m], v[r0:r0 + m]
-        # Rows first: the pass across columns is the slower one (small BLAS blocks), and
-        # after the row pass it has k - 1 fewer rows to do.
-        fu, fv, fu2, fv2 = (b[:n] for b in vbuf)
-        _filter_rows(us, band, fu)
-        _filter_rows(vs, band, fv)
-        np.multiply(us, us, out=sq[:m])
-        _filter_rows(sq[:m], band, fu2)
-        np.multiply(vs, vs, out=sq[:m])
-        if want_sse:  # rows r0..r0+n of v^2 belong to this strip only; the tail to the last
-            sse += float(sq[:n].sum(dtype=np.float64))
-            if r0 + n == ho:
-                sse += float(sq[n:m].sum(dtype=np.float64))
-        _filter_rows(sq[:m], band, fv2)
-        mu_, mv_, su_, sv_, num_ = (a[:n] for a in (mu, mv, su, sv, num))
-        _filter_cols(fu, band, mu_)
-        _filter_cols(fv, band, mv_)
-        _filter_cols(fu2, band, su_)
-        _filter_cols(fv2, band, sv_)
-        # sigma_u^2 = w*u^2 - mu_u^2, sigma_v^2 likewise (mu_u is offset by -2 offset: fine,
-        # variances do not depend on it)
-        np.multiply(mv_, mv_, out=mv_)
-        sv_ -= mv_
-        t = np.multiply(mu_, mu_, out=num_)
-        su_ -= t
-        np.subtract(su_, sv_, out=num_)
-        num_ += two_c2
-        su_ += sv_
-        su_ += two_c2
-        num_ /= su_  # cs map
+        sq, f_u, f_v, f_nu, f_nv, ratio = (a[:m] for a in work)
+        cv2.sepFilter2D(us, -1, g, g, dst=f_u)
+        cv2.sepFilter2D(vs, -1, g, g, dst=f_v)
+        cv2.multiply(us, us, dst=sq, scale=-1.0)
+        cv2.sepFilter2D(sq, -1, g, g, dst=f_nu)
+        cv2.multiply(vs, vs, dst=sq, scale=-1.0)
+        cv2.sepFilter2D(sq, -1, g, g, dst=f_nv)
+        mu, mv, neg_var_u, neg_var_v = (a[r:r + n] for a in (f_u, f_v, f_nu, f_nv))
+        num, den = ratio[:n], sq[:n]
         if last:
-            # luminance term from the true mu_u = mu + 2 offset and mu_v (offset-free)
-            mu_ += two_off
-            np.multiply(mu_, mu_, out=mu_)
-            np.subtract(mu_, mv_, out=su_)
-            su_ += two_c1
-            mu_ += mv_
-            mu_ += two_c1
-            su_ /= mu_
-            num_ *= su_
-        total += float(num_.sum(dtype=np.float64))
-    return total / (ho * wo), sse
+            mv_sq = cv2.multiply(mv, mv)
+        # (the offset in u does not change variances)
+        cv2.accumulateSquare(mu, neg_var_u)
+        cv2.accumulateSquare(mv, neg_var_v)
+        cv2.addWeighted(neg_var_u, -1.0, neg_var_v, 1.0, 2.0 * c2, dst=num)
+        cv2.addWeighted(neg_var_u, -1.0, neg_var_v, -1.0, 2.0 * c2, dst=den)
+        cv2.divide(num, den, dst=num)
+        if last:
+            # luminance from the true mu_u = mu + 2 offset and mu_v (offset-free)
+            # (numpy, not cv2.add: OpenCV would read a 1x1 map as a scalar)
+            mu_true = mu + np.float32(2.0 * offset)
+            mu_sq = cv2.multiply(mu_true, mu_true)
+            lum = cv2.divide(cv2.addWeighted(mu_sq, 1.0, mv_sq, -1.0, 2.0 * c1),
+                             cv2.addWeighted(mu_sq, 1.0, mv_sq, 1.0, 2.0 * c1))
+            cv2.multiply(num, lum, dst=num)
+        total += cv2.sumElems(num[:, r:r + wo])[0]
+    return total / (ho * wo)
 
 
 def msssim(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
            window: int = WINDOW, sigma: float = SIGMA, k1: float = K1, k2: float = K2,
            peak: float = L) -> float:
-    """MS-SSIM of two (H, W) frames (any real dtype), in [0, 1]; 1 for identical frames.
+    """MS-SSIM of two (H, W) frames (uint8 or float32), in [0, 1]; 1 for identical frames.
 
     Raises ValueError when the short side is below ``min_size()`` (161 px by default).
     """
-    return msssim_and_sse(reference, distorted, weights=weights, window=window, sigma=sigma,
-                          k1=k1, k2=k2, peak=peak)[0]
-
-
-def msssim_and_sse(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
-                   window: int = WINDOW, sigma: float = SIGMA, k1: float = K1,
-                   k2: float = K2, peak: float = L,
-                   want_sse: bool = False) -> tuple[float, float]:
-    """MS-SSIM and, if ``want_sse``, the sum of squared differences (x - y)^2 computed on
-    the way (exact for 8-bit input: float32 holds the integer squares exactly)."""
     if reference.shape != distorted.shape or reference.ndim != 2:
         raise ValueError(f"frames must be equal 2-D shapes, got {reference.shape} and "
                          f"{distorted.shape}")
@@ -231,20 +177,17 @@ def msssim_and_sse(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIG
                          f"{reference.shape[1]}x{reference.shape[0]}")
     g = gaussian_1d(window, sigma).astype(np.float32)
     c1, c2 = (k1 * peak) ** 2, (k2 * peak) ** 2
-    # u and v straight from the input (uint8 frames need no separate float copies).
-    u = np.add(reference, distorted, dtype=np.float32)
-    v = np.subtract(reference, distorted, dtype=np.float32)
     # Centre u on the frames' global mean so that second moments lose little to float32
     # cancellation; variances do not depend on it and the luminance term adds it back.
-    offset = 0.5 * float(u.mean(dtype=np.float64))
-    u -= np.float32(2.0 * offset)
+    offset = 0.5 * (cv2.mean(reference)[0] + cv2.mean(distorted)[0])
+    maps = _scale_maps(reference.shape, len(weights))
+    u = cv2.addWeighted(reference, 1.0, distorted, 1.0, -2.0 * offset, dst=maps[0][0],
+                        dtype=cv2.CV_32F)
+    v = cv2.subtract(reference, distorted, dst=maps[0][1], dtype=cv2.CV_32F)
     result = 1.0
-    sse = 0.0
     for j, beta in enumerate(weights):
         last = j == len(weights) - 1
-        value, part = _scale_terms(u, v, g, c1, c2, offset, last, want_sse and j == 0)
-        sse += part
-        result *= max(value, 0.0) ** beta
+        result *= max(_scale_terms(u, v, g, c1, c2, offset, last), 0.0) ** beta
         if not last:
-            u, v = downsample(u), downsample(v)
-    return float(result), sse
+            u, v = downsample(u, maps[j + 1][0]), downsample(v, maps[j + 1][1])
+    return float(result)

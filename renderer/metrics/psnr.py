@@ -4,25 +4,24 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 PSNR_CAP_DB = 100.0
 
 
 def mse(reference: np.ndarray, distorted: np.ndarray) -> float:
-    """Mean squared error ``MSE = mean((ref - dist)^2)``, accumulated in float64.
+    """Mean squared error ``MSE = mean((ref - dist)^2)``.
 
-    For 8-bit inputs the float64 sum is exact (squared differences are integers and their
-    sum stays far below 2**53), so MSE matches ffmpeg's integer sum of squared errors.
+    OpenCV's ``norm(NORM_L2SQR)`` sums 8-bit squared differences in integers and float ones
+    in float64, so for 8-bit frames the MSE matches ffmpeg's integer sum of squared errors.
     """
     _check_pair(reference, distorted)
-    a = reference.reshape(reference.shape[0], -1) if reference.ndim > 1 else reference[None]
-    b = distorted.reshape(a.shape)
-    sse = 0.0
-    for r in range(0, a.shape[0], 64):  # strips of rows: the float64 differences stay in cache
-        d = np.subtract(a[r:r + 64], b[r:r + 64], dtype=np.float64).ravel()
-        sse += float(np.dot(d, d))
-    return sse / a.size
+    a = np.ascontiguousarray(reference)
+    b = np.ascontiguousarray(distorted, dtype=a.dtype)
+    if a.ndim > 2:  # OpenCV takes at most 4 channels: view colour frames as one plane
+        a, b = a.reshape(a.shape[0], -1), b.reshape(a.shape[0], -1)
+    return cv2.norm(a, b, cv2.NORM_L2SQR) / a.size
 
 
 def psnr_from_mse(value: float, peak: float = 255.0, cap: float = PSNR_CAP_DB) -> float:

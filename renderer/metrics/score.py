@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import sys
@@ -11,14 +12,15 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import RendererError, UsageError
 from ..progress import Progress
 from ..video import VideoInfo, iter_frames, probe
-from .dct import dct_from_jnd, jnd
-from .msssim import min_size, msssim_and_sse
+from .dct import video_dct_many
+from .msssim import min_size, msssim
 from .psnr import PSNR_CAP_DB, mse, psnr_from_mse
 
 METRICS = ("psnr", "msssim", "dct")
@@ -95,27 +97,33 @@ def _frame_scores(ref: np.ndarray, dists: list[np.ndarray], metrics: Sequence[st
     out: list[dict[str, float]] = [{} for _ in dists]
     per_plane: list[list[dict[str, float]]] = [[] for _ in dists]
     for c, rplane in enumerate(planes):
-        jnd_ref = jnd(rplane) if "dct" in metrics else None
-        for k, dist in enumerate(dists):
-            dplane = dist if channel == "y" else dist[..., c]
+        dplanes = [dist if channel == "y" else dist[..., c] for dist in dists]
+        dct_values = video_dct_many(rplane, dplanes) if "dct" in metrics else None
+        for k, dplane in enumerate(dplanes):
             vals: dict[str, float] = {}
-            if "msssim" in metrics:
-                # MS-SSIM forms (x - y)^2 anyway: PSNR's sum comes for free
-                vals["msssim"], sse = msssim_and_sse(rplane, dplane,
-                                                     want_sse="psnr" in metrics)
-                m = sse / rplane.size
-            elif "psnr" in metrics:
-                m = mse(rplane, dplane)
             if "psnr" in metrics:
-                vals["mse"] = m
+                vals["mse"] = m = mse(rplane, dplane)
                 vals["psnr"] = psnr_from_mse(m)
-            if jnd_ref is not None:
-                vals["dct"] = dct_from_jnd(jnd_ref, jnd(dplane))
+            if "msssim" in metrics:
+                vals["msssim"] = msssim(rplane, dplane)
+            if dct_values is not None:
+                vals["dct"] = dct_values[k]
             per_plane[k].append(vals)
     for k in range(len(dists)):
         for key in per_plane[k][0]:
             out[k][key] = float(np.mean([v[key] for v in per_plane[k]]))
     return out
+
+
+@contextlib.contextmanager
+def _opencv_threads(count: int) -> Iterator[None]:
+    """OpenCV's thread count is process-wide: set it for the block, then restore it."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(count)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def _summary(values: list[float]) -> dict[str, Any]:
@@ -197,11 +205,11 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
     stop = threading.Event()
     paths = [ref_path, *dist_paths]
     label = "score-clips" if len(dist_paths) == 1 else f"score-clips ({len(dist_paths)} clips)"
-    # The metrics call BLAS on small blocks from several worker threads at once; OpenBLAS's
-    # own threads would only contend with them (measured: 5 ms vs 175 ms per Video-DCT frame
-    # on a loaded 2-core machine).
-    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(workers) as pool, \
-            Progress(n, label, enabled=progress) as bar:
+    # Frames are scored in parallel by the pool; OpenBLAS's and OpenCV's own threads would
+    # only contend with it (measured: 5 ms vs 175 ms per Video-DCT frame on a loaded 2-core
+    # machine when OpenBLAS kept its threads).
+    with threadpool_limits(limits=1, user_api="blas"), _opencv_threads(1), \
+            ThreadPoolExecutor(workers) as pool, Progress(n, label, enabled=progress) as bar:
         pending: list[Future[list[dict[str, float]]]] = []
 
         def collect(block: bool) -> None:
