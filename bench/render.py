@@ -5,7 +5,10 @@ Figures, each measured in the same run on the same machine:
 1. frames/s of ``turntable_frames`` (render and read back, frames discarded) against a bare
    moderngl loop doing the same draw and readback with the same vertex data and textures,
    at 1920x1080 with 4x MSAA, both modes, on a generated 250k-vertex mesh with a 4096^2
-   texture and on every shared asset. Target: ours >= 0.85x bare.
+   texture and on every shared asset. Target: ours >= 0.85x bare. "The same draw" is
+   checked: the bare loop's last frame is compared with ours (max difference, share of
+   pixels off by more than 1). A second, minimal bare loop (no sRGB decoding or encoding, a
+   directional light) is timed on --minimal-models to show what correct colour costs.
 2. the same against pyrender's OffscreenRenderer (EGL) in a child process run by an
    interpreter that has pyrender (``--pyrender-python``). Target: ours >= 3x pyrender.
 3. end-to-end seconds of the full 15 s clip with h264 encoding (``render_turntables``)
@@ -60,29 +63,79 @@ def log(message: str) -> None:
 
 # =========================================================================== bare moderngl
 
+# Two bare loops. "same" does the draw ours does, written out plainly: sRGB textures
+# (GL_SRGB8_ALPHA8), the camera-fixed spot light with its soft cone, two-sided Lambert +
+# ambient, Blinn-Phong where Ks > 0 and Ns >= 1, sRGB encoding with pow(). The bench checks
+# that it produces our pixels. "minimal" is the least one could draw: RGBA8 textures sampled
+# as if linear, a directional light, no encoding; its ratio is the price of correct colour
+# and of the spot light, not of our code.
 _BARE_VERTEX = """
 #version 330
 uniform mat4 u_mvp;
+uniform mat4 u_model_view;
 uniform mat3 u_normal_matrix;
 in vec3 in_position;
 in vec3 in_normal;
 in vec2 in_uv;
+out vec3 v_eye;
 out vec3 v_normal;
 out vec2 v_uv;
 void main() {
     gl_Position = u_mvp * vec4(in_position, 1.0);
+    v_eye = (u_model_view * vec4(in_position, 1.0)).xyz;
     v_normal = u_normal_matrix * in_normal;
     v_uv = in_uv;
 }
 """
 
-_BARE_FRAGMENT = """
+_BARE_FRAGMENT_SAME = """
 #version 330
 uniform sampler2D u_texture;
 uniform bool u_has_texture;
 uniform vec4 u_base_color;
-uniform vec3 u_light;
 uniform bool u_shaded;
+uniform vec3 u_light_position;
+uniform vec3 u_light_direction;
+uniform float u_cos_inner;
+uniform float u_cos_outer;
+uniform bool u_has_specular;
+uniform vec3 u_specular;
+uniform float u_shininess;
+in vec3 v_eye;
+in vec3 v_normal;
+in vec2 v_uv;
+out vec4 frag_color;
+void main() {
+    vec3 c = u_base_color.rgb;
+    if (u_has_texture) {
+        c *= texture(u_texture, v_uv).rgb;
+    }
+    if (u_shaded) {
+        vec3 n = normalize(v_normal) * (gl_FrontFacing ? 1.0 : -1.0);
+        vec3 l = normalize(u_light_position - v_eye);
+        float spot = smoothstep(u_cos_outer, u_cos_inner, dot(l, u_light_direction));
+        float lambert = max(dot(n, l), 0.0);
+        vec3 lit = c * (0.2 + 0.8 * spot * lambert);
+        if (u_has_specular && lambert > 0.0) {
+            vec3 h = normalize(l - normalize(v_eye));
+            lit += u_specular * spot * pow(max(dot(n, h), 0.0), u_shininess);
+        }
+        c = lit;
+    }
+    c = clamp(c, 0.0, 1.0);
+    c = mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c));
+    frag_color = vec4(c, 1.0);
+}
+"""
+
+_BARE_FRAGMENT_MINIMAL = """
+#version 330
+uniform sampler2D u_texture;
+uniform bool u_has_texture;
+uniform vec4 u_base_color;
+uniform vec3 u_light_direction;
+uniform bool u_shaded;
+in vec3 v_eye;
 in vec3 v_normal;
 in vec2 v_uv;
 out vec4 frag_color;
@@ -95,30 +148,36 @@ void main() {
         frag_color = albedo;
         return;
     }
-    float lambert = abs(dot(normalize(v_normal), u_light));
+    float lambert = abs(dot(normalize(v_normal), u_light_direction));
     frag_color = vec4(albedo.rgb * (0.2 + 0.8 * lambert), 1.0);
 }
 """
+_GL_SRGB8_ALPHA8 = 0x8C43
+BARE_VARIANTS = ("same", "minimal")
 
 
 class BareLoop:
-    """What one would write with moderngl alone: one VAO and one RGBA8 texture per material,
-    a minimal diffuse shader, a 4x MSAA RGBA8 renderbuffer, a blit resolve and an RGB read."""
+    """What one would write with moderngl alone: one VAO and one texture per material, one
+    program with uniform switches, a 4x MSAA RGBA8 renderbuffer, a blit resolve and an RGB
+    read. ``variant`` is "same" or "minimal" (see the shaders above)."""
 
     def __init__(self, model: Any, normals: list[np.ndarray], width: int, height: int,
-                 samples: int) -> None:
+                 samples: int, variant: str = "same") -> None:
         import moderngl
 
         self.moderngl = moderngl
         self.ctx = ctx = moderngl.create_standalone_context(backend="egl", require=330)
         self.width, self.height = width, height
-        self.program = ctx.program(vertex_shader=_BARE_VERTEX, fragment_shader=_BARE_FRAGMENT)
+        fragment = _BARE_FRAGMENT_SAME if variant == "same" else _BARE_FRAGMENT_MINIMAL
+        self.program = ctx.program(vertex_shader=_BARE_VERTEX, fragment_shader=fragment)
         self.textures: dict[int, Any] = {}
         for material in model.materials:
             if material.texture is not None and id(material.texture) not in self.textures:
                 image = material.texture.image
                 gpu = ctx.texture((image.shape[1], image.shape[0]), 4,
-                                  np.ascontiguousarray(image[::-1]).tobytes())
+                                  np.ascontiguousarray(image[::-1]).tobytes(),
+                                  internal_format=_GL_SRGB8_ALPHA8 if variant == "same"
+                                  else None)
                 gpu.build_mipmaps()
                 gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
                 self.textures[id(material.texture)] = gpu
@@ -136,27 +195,44 @@ class BareLoop:
                 index_buffer=ctx.buffer(np.ascontiguousarray(mesh.faces, np.uint32).tobytes()),
                 index_element_size=4)
             material = model.materials[mesh.material]
-            self.batches.append((vao, tuple(float(c) for c in material.base_color),
-                                 self.textures.get(id(material.texture))))
+            specular = bool(np.any(material.specular > 0)) and material.shininess >= 1
+            self.batches.append((vao, material, specular,
+                                 self.textures.get(id(material.texture))
+                                 if mesh.uvs is not None else None))
         size = (width, height)
         self.msaa_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4, samples=samples)],
                                         ctx.depth_renderbuffer(size, samples=samples))
         self.resolved_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4)])
+        self.background = (128 / 255.0,) * 3  # the scene's sRGB (128, 128, 128)
 
-    def frame(self, model_view: np.ndarray, projection: np.ndarray, light: np.ndarray,
+    def _set(self, name: str, value: Any) -> None:
+        if name in self.program:
+            self.program[name].value = value
+
+    def frame(self, model_view: np.ndarray, projection: np.ndarray, framing: Any,
               shaded: bool) -> np.ndarray:
+        """One frame, rows bottom-first as glReadPixels gives them."""
         moderngl, ctx, program = self.moderngl, self.ctx, self.program
         program["u_mvp"].write((projection @ model_view).T.astype("f4").tobytes())
+        if "u_model_view" in program:
+            program["u_model_view"].write(model_view.T.astype("f4").tobytes())
         program["u_normal_matrix"].write(
             np.linalg.inv(model_view[:3, :3]).astype("f4").tobytes())  # (M^-1)^T, column-major
-        program["u_light"].value = tuple(float(c) for c in light)
+        self._set("u_light_direction", tuple(float(c) for c in framing.light_direction))
+        self._set("u_light_position", tuple(float(c) for c in framing.light_position))
+        self._set("u_cos_inner", float(np.cos(np.radians(framing.cone_inner))))
+        self._set("u_cos_outer", float(np.cos(np.radians(framing.cone_outer))))
         program["u_shaded"].value = shaded
         self.msaa_fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
-        self.msaa_fbo.clear(0.5, 0.5, 0.5, 1.0)
-        for vao, base_color, texture in self.batches:
-            program["u_base_color"].value = base_color
+        self.msaa_fbo.clear(*self.background, 1.0)
+        for vao, material, specular, texture in self.batches:
+            program["u_base_color"].value = tuple(float(c) for c in material.base_color)
             program["u_has_texture"].value = texture is not None
+            self._set("u_has_specular", specular)
+            if specular:
+                self._set("u_specular", tuple(float(c) for c in material.specular))
+                self._set("u_shininess", float(material.shininess))
             if texture is not None:
                 texture.use(0)
             vao.render(moderngl.TRIANGLES)
@@ -178,8 +254,9 @@ def _scene(frames: int) -> Any:
                       msaa=MSAA)
 
 
-Block = tuple[list[float], list[float]]
-"""Wall-clock and process CPU seconds (all threads, llvmpipe's included) of each frame."""
+Block = tuple[list[float], list[float], np.ndarray]
+"""Wall-clock and process CPU seconds (all threads, llvmpipe's included) of each frame, and
+the last frame (rows top-first)."""
 
 
 def ours_block(model: Any, mode: str, timed: int) -> Block:
@@ -189,70 +266,99 @@ def ours_block(model: Any, mode: str, timed: int) -> Block:
     wall: list[float] = []
     cpu: list[float] = []
     start: tuple[float, float] | None = None
-    for _frame in turntable_frames(model, mode, width=WIDTH, height=HEIGHT,
-                                   duration=(timed + 1) / FPS, fps=FPS, msaa=MSAA):
+    frame = None
+    for frame in turntable_frames(model, mode, width=WIDTH, height=HEIGHT,  # noqa: B007 - last frame kept
+                                  duration=(timed + 1) / FPS, fps=FPS, msaa=MSAA):
         now = (time.perf_counter(), time.process_time())
         if start is not None:
             wall.append(now[0] - start[0])
             cpu.append(now[1] - start[1])
         start = (time.perf_counter(), time.process_time())
-    return wall, cpu
+    assert frame is not None
+    return wall, cpu, frame.copy()
 
 
-def bare_block(model: Any, normals: list[np.ndarray], mode: str, timed: int) -> Block:
+def bare_block(model: Any, normals: list[np.ndarray], mode: str, timed: int,
+               variant: str) -> Block:
     """The bare loop over the same angles and the same camera as ``ours_block``."""
     from renderer.scene import fit_framing, turntable_angles
 
     scene = _scene(timed + 1)
     framing = fit_framing(model.bounds, scene)
     view, projection = framing.view_matrix(), framing.projection_matrix()
-    loop = BareLoop(model, normals, WIDTH, HEIGHT, MSAA)
+    loop = BareLoop(model, normals, WIDTH, HEIGHT, MSAA, variant)
     wall: list[float] = []
     cpu: list[float] = []
+    frame = None
     try:
         for i, degrees in enumerate(turntable_angles(scene)):
             start = (time.perf_counter(), time.process_time())
-            loop.frame(view @ framing.model_matrix(float(degrees)), projection,
-                       framing.light_direction, mode == "shaded")
+            frame = loop.frame(view @ framing.model_matrix(float(degrees)), projection,
+                               framing, mode == "shaded")
             if i:
                 wall.append(time.perf_counter() - start[0])
                 cpu.append(time.process_time() - start[1])
     finally:
         loop.release()
-    return wall, cpu
+    assert frame is not None
+    return wall, cpu, frame[::-1].copy()
 
 
 def fps_of(times: list[float]) -> float:
     return len(times) / sum(times) if times else float("nan")
 
 
+def same_pixels(ours: np.ndarray, bare: np.ndarray) -> dict[str, float]:
+    """How far the "same" bare loop's last frame is from ours: it must be the same draw."""
+    diff = np.abs(ours.astype(np.int16) - bare.astype(np.int16)).max(axis=2)
+    return {"max_diff": int(diff.max()), "pixels_over_1_pct": float((diff > 1).mean() * 100),
+            "pixels_over_8_pct": float((diff > 8).mean() * 100)}
+
+
 def measure_fps(name: str, model: Any, normals: list[np.ndarray], blocks: int, timed: int,
-                ) -> dict[str, Any]:
+                variants: tuple[str, ...]) -> dict[str, Any]:
     from _common import median
 
     result: dict[str, Any] = {}
     for mode in ("shaded", "albedo"):
-        ours, bare, ratios, cpu_ratios, ours_cpu = [], [], [], [], []
+        ours: list[float] = []
+        ours_cpu: list[float] = []
+        bare: dict[str, list[float]] = {v: [] for v in variants}
+        ratios: dict[str, list[float]] = {v: [] for v in variants}
+        cpu_ratios: dict[str, list[float]] = {v: [] for v in variants}
+        check: dict[str, float] = {}
         for b in range(blocks):
-            # Alternate which runs first so a slow drift of machine load favours neither.
-            if b % 2 == 0:
-                o = ours_block(model, mode, timed)
-                r = bare_block(model, normals, mode, timed)
-            else:
-                r = bare_block(model, normals, mode, timed)
-                o = ours_block(model, mode, timed)
+            # Alternate which runs first so a slow drift of machine load favours none.
+            order = ["ours", *variants]
+            if b % 2:
+                order.reverse()
+            runs = {k: (ours_block(model, mode, timed) if k == "ours"
+                        else bare_block(model, normals, mode, timed, k)) for k in order}
+            o = runs["ours"]
             ours.append(fps_of(o[0]))
-            bare.append(fps_of(r[0]))
-            ratios.append(ours[-1] / bare[-1])
-            # CPU seconds per frame hardly depend on other processes' load: a second view.
-            cpu_ratios.append(sum(r[1]) / sum(o[1]))
             ours_cpu.append(sum(o[1]) / len(o[1]))
-        result[mode] = {"ours_fps": median(ours), "bare_fps": median(bare),
-                        "ratio": median(ratios), "cpu_ratio": median(cpu_ratios),
-                        "ours_cpu_s_per_frame": median(ours_cpu),
-                        "ours_blocks": ours, "bare_blocks": bare}
-        log(f"{name} {mode}: ours {median(ours):.2f} fps, bare {median(bare):.2f} fps, "
-            f"ratio {median(ratios):.2f} (CPU-time ratio {median(cpu_ratios):.2f})")
+            for v in variants:
+                r = runs[v]
+                bare[v].append(fps_of(r[0]))
+                ratios[v].append(ours[-1] / bare[v][-1])
+                # CPU seconds per frame hardly depend on other processes' load: a second view.
+                cpu_ratios[v].append(sum(r[1]) / sum(o[1]))
+            if b == 0 and "same" in variants:
+                check = same_pixels(o[2], runs["same"][2])
+        row: dict[str, Any] = {"ours_fps": median(ours), "ours_cpu_s_per_frame": median(ours_cpu),
+                               "ours_blocks": ours, "same_draw_check": check}
+        for v in variants:
+            suffix = "" if v == "same" else f"_{v}"
+            row[f"bare{suffix}_fps"] = median(bare[v])
+            row[f"ratio{suffix}"] = median(ratios[v])
+            row[f"cpu_ratio{suffix}"] = median(cpu_ratios[v])
+            row[f"bare{suffix}_blocks"] = bare[v]
+        result[mode] = row
+        extra = "".join(f", minimal loop {row['bare_minimal_fps']:.2f} fps (ratio "
+                        f"{row['ratio_minimal']:.2f})" for v in variants if v == "minimal")
+        log(f"{name} {mode}: ours {median(ours):.2f} fps, bare {row['bare_fps']:.2f} fps, "
+            f"ratio {row['ratio']:.2f} (CPU-time ratio {row['cpu_ratio']:.2f}){extra}; "
+            f"same-draw check {check}")
     return result
 
 
@@ -450,6 +556,13 @@ def fmt(value: float | None, digits: int = 2) -> str:
     return "-" if value is None or value != value else f"{value:.{digits}f}"
 
 
+def check_text(row: dict[str, Any]) -> str:
+    check = row.get("same_draw_check")
+    if not check:
+        return "-"
+    return f"{check['max_diff']}, {check['pixels_over_1_pct']:.2f} %"
+
+
 def print_report(res: dict[str, Any]) -> None:
     m = res["machine"]
     print(f"Machine: {m['nproc']} cores ({m.get('cpu', '?')}), GL_RENDERER {m['gl_renderer']}, "
@@ -466,7 +579,8 @@ def print_report(res: dict[str, Any]) -> None:
         print("(ratios are of frames/s, wall clock; 'cpu' columns are the same ratios of CPU "
               "seconds per frame, which other processes' load hardly moves)")
         header = (f"{'model':<20} {'verts':>7} {'faces':>7} {'mode':<7} {'ours':>6} {'bare':>6} "
-                  f"{'ours/bare':>9} {'cpu':>5} {'pyrender':>8} {'ours/pyr':>8} {'cpu':>5}")
+                  f"{'ours/bare':>9} {'cpu':>5} {'pyrender':>8} {'ours/pyr':>8} {'cpu':>5} "
+                  f"{'same draw: max|d|, % px >1':>27}")
         print(header)
         print("-" * len(header))
         for name, entry in fps.items():
@@ -479,7 +593,17 @@ def print_report(res: dict[str, Any]) -> None:
                       f"{fmt(row.get('ours_fps')):>6} {fmt(row.get('bare_fps')):>6} "
                       f"{fmt(row.get('ratio')):>9} {fmt(row.get('cpu_ratio')):>5} "
                       f"{fmt(pyr):>8} {fmt(row.get('pyrender_ratio')):>8} "
-                      f"{fmt(row.get('pyrender_cpu_ratio')):>5}")
+                      f"{fmt(row.get('pyrender_cpu_ratio')):>5} {check_text(row):>27}")
+        minimal = [(name, mode, entry[mode]) for name, entry in fps.items()
+                   for mode in ("shaded", "albedo")
+                   if "ratio_minimal" in entry.get(mode, {})]
+        if minimal:
+            print("Against the minimal bare loop (RGBA8 textures read as linear, directional "
+                  "light, no sRGB encoding): the price of correct colour and the spot light")
+            for name, mode, row in minimal:
+                print(f"  {name:<20} {mode:<7} ours {fmt(row['ours_fps'])}, minimal "
+                      f"{fmt(row['bare_minimal_fps'])} fps: ours/minimal "
+                      f"{fmt(row['ratio_minimal'])} (cpu {fmt(row['cpu_ratio_minimal'])})")
         for name, entry in fps.items():
             if entry.get("skipped"):
                 print(f"{name}: skipped ({entry['skipped']})")
@@ -569,6 +693,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"comma-separated subset of {','.join(SECTIONS)}")
     parser.add_argument("--models", help="comma-separated subset of models to time "
                                          "(generated_250k and asset names)")
+    parser.add_argument("--minimal-models", default="generated_250k",
+                        help="models also timed against the minimal bare loop (comma-separated)")
     parser.add_argument("--blocks", type=int, help="alternating blocks per figure")
     parser.add_argument("--frames", type=int, help="timed frames per block")
     parser.add_argument("--child-pyrender", nargs=2, help=argparse.SUPPRESS)
@@ -605,6 +731,7 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
 
     began = time.perf_counter()
     quick = args.quick
+    minimal_models = {n.strip() for n in args.minimal_models.split(",") if n.strip()}
     blocks = args.blocks or (3 if quick else 4)
     timed = args.frames or (2 if quick else 5)
     # Small assets render faster: a few more frames per block steady the figure cheaply.
@@ -650,7 +777,8 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
                                                          if m.texture is not None}),
                                      "timed_frames": n_timed}
             if "fps" in sections:
-                entry.update(measure_fps(name, model, normals, blocks, n_timed))
+                variants = (BARE_VARIANTS if name in minimal_models else ("same",))
+                entry.update(measure_fps(name, model, normals, blocks, n_timed, variants))
             if pyrender_python is not None:
                 try:
                     pyr = measure_pyrender(pyrender_python, npz_paths[name],

@@ -4,7 +4,9 @@
 
 Makes (once, cached in --workdir) a reference clip from ffmpeg's testsrc2 pattern, encoded
 with libx264 CRF 18, and two distorted versions: "noise" (temporal noise sigma 12, CRF 23,
-a heavy-to-decode clip) and "crf35" (the reference re-encoded at CRF 35, light to decode).
+a heavy-to-decode clip) and "crf35" (the reference re-encoded at CRF 35, light to decode);
+and the study's own case, "render": the demo model's shaded turntable against a distorted
+copy of the model (simplified by half, texture at JPEG quality 30), both CRF 18.
 Then, for each pair, in the same run and interleaved so that machine noise hits all cases
 alike, it times (wall clock, median over --repeats):
 
@@ -86,6 +88,36 @@ def make_pair(work: Path, frames: int) -> dict[str, Path]:
     return out
 
 
+RENDER_PAIR = r"""
+import sys
+from pathlib import Path
+sys.path.insert(0, {repo!r})
+from renderer import distort, render_turntable
+from renderer.turntable import demo_model_path
+ref, dist, work, seconds = Path({ref!r}), Path({dist!r}), Path({work!r}), {seconds!r}
+if not ref.exists():
+    render_turntable(demo_model_path(), "shaded", ref, duration=seconds, progress=False)
+if not dist.exists():
+    info = distort(demo_model_path(), work / "demo_distorted", simplify=0.5, jpeg=30)
+    render_turntable(work / "demo_distorted" / info["output"]["model"], "shaded", dist,
+                     duration=seconds, camera_from=ref.with_suffix(".json"), progress=False)
+"""
+
+
+def make_render_pair(work: Path, frames: int) -> dict[str, Path]:
+    """The study's own case: the demo model's shaded turntable at 1080p (CRF 18) against a
+    distorted copy (half the vertices removed, texture JPEG quality 30) framed identically.
+    Rendered in a child process: Linux carries a process's peak RSS across fork and exec,
+    so rendering here would inflate every later child's figure."""
+    ref, dist = work / f"render_ref_{frames}.mp4", work / f"render_dist_{frames}.mp4"
+    if not (ref.exists() and dist.exists()):
+        print(f"rendering {ref.name} and {dist.name} ...", file=sys.stderr)
+        subprocess.run([PY, "-c", RENDER_PAIR.format(repo=str(REPO), ref=str(ref),
+                                                     dist=str(dist), work=str(work),
+                                                     seconds=frames / 30)], check=True)
+    return {"ref": ref, "render": dist}
+
+
 def run_case(kind: str, ref: Path, dist: Path) -> dict:
     if kind == "all":
         code = OURS.format(repo=str(REPO), ref=str(ref), dist=str(dist),
@@ -111,7 +143,7 @@ def main() -> None:
     ap.add_argument("--short", type=int, default=150, help="frames of the second RSS case")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/score-bench"))
-    ap.add_argument("--pairs", default="noise,crf35")
+    ap.add_argument("--pairs", default="noise,crf35,render")
     ap.add_argument("--vmaf-pairs", default="noise",
                     help="pairs on which to run the slow (~1-5 frames/s) libvmaf peer, once "
                          "('' for none)")
@@ -119,11 +151,17 @@ def main() -> None:
     args.workdir.mkdir(parents=True, exist_ok=True)
     long_pair = make_pair(args.workdir, args.frames)
     short_pair = make_pair(args.workdir, args.short)
+    pairs = args.pairs.split(",")
+    if "render" in pairs:
+        render_long = make_render_pair(args.workdir, args.frames)
+        render_short = make_render_pair(args.workdir, args.short)
     n = args.frames
     print(f"# score-clips bench: {n} frames 1920x1080 H.264, {os.cpu_count()} cores, "
           f"load average at start {os.getloadavg()[0]:.2f}")
     summary = {}
-    for pair in args.pairs.split(","):
+    for pair in pairs:
+        if pair == "render":
+            long_pair, short_pair = render_long, render_short
         ref, dist = long_pair["ref"], long_pair[pair]
         times: dict[str, list[float]] = {"all": [], "psnr": [], "ffmpeg": []}
         cpu: dict[str, list[float]] = {k: [] for k in times}

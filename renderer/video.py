@@ -108,6 +108,24 @@ def _ffmpeg_reason(f: IO[bytes]) -> str:
     return lines[0] if lines else "no message"
 
 
+ENCODER_NICENESS = 10  # added to our own nice value
+
+
+def _lower_priority(pid: int) -> None:
+    """Run the encoder below the renderer's priority.
+
+    The encoder only consumes what rendering produces. At equal priority its threads preempt
+    llvmpipe's rasteriser threads, and a frame waits for its slowest tile; niced, it runs in
+    the gaps rendering leaves (llvmpipe's single-threaded vertex and setup stages, readback),
+    and whenever the bounded queue is full the renderer blocks and the encoder has the CPU.
+    Called right after the spawn, before ffmpeg has read a frame and started its encoder
+    threads, which inherit the value. Linux nice values are per thread, hence the pid.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        own = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, pid, min(19, own + ENCODER_NICENESS))
+
+
 def _widen_pipe(fd: int) -> None:
     # Bigger pipes mean fewer context switches per 1080p frame (6 MB); harmless if refused.
     with contextlib.suppress(OSError, AttributeError):
@@ -179,6 +197,7 @@ class ClipWriter:
                                               stdout=subprocess.DEVNULL, stderr=self._stderr)
             except OSError as exc:
                 raise RendererError(f"{self.path}: cannot start ffmpeg ({exc})") from None
+            _lower_priority(self._proc.pid)
             assert self._proc.stdin is not None
             _widen_pipe(self._proc.stdin.fileno())
             self._thread = threading.Thread(target=self._feed, name=f"ClipWriter {self.path}",

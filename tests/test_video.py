@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -113,6 +114,31 @@ def test_y_plane_equals_raw_decoded_plane(tmp_path: Path, pix_fmt: str) -> None:
     assert len(got) == 5
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_encoder_threads_run_niced(tmp_path: Path) -> None:
+    # Every ffmpeg thread, x264's workers included, must run below the renderer's priority,
+    # so that encoding fills the gaps rendering leaves instead of preempting it.
+    from renderer.video import ENCODER_NICENESS
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    with ClipWriter(tmp_path / "clip.mp4", 64, 48, 30, "h264") as writer:
+        assert writer._proc is not None
+        tasks = Path(f"/proc/{writer._proc.pid}/task")
+        nice: dict[str, int] = {}
+        for f in _frames(12, 48, 64):
+            writer.write(f)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:  # until the encoder has started its threads
+            nice = {(t / "comm").read_text().strip():
+                    int((t / "stat").read_text().rsplit(")", 1)[1].split()[16])
+                    for t in tasks.iterdir()}
+            if any("x264" in name for name in nice):
+                break
+            time.sleep(0.05)
+    assert any("x264" in name for name in nice), nice
+    assert set(nice.values()) == {min(19, base + ENCODER_NICENESS)}, nice
 
 
 def test_h264_odd_size_rejected_up_front(tmp_path: Path) -> None:

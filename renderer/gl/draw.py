@@ -9,7 +9,8 @@ The resolve averages the samples of an edge pixel in sRGB space, as ordinary 8-b
 framebuffers do. Two linear-light resolves were measured on llvmpipe and rejected for speed:
 a half-float target with a resolve shader (2.3x slower per frame), and an sRGB multisample
 texture with GL_FRAMEBUFFER_SRGB (exact, but 10-25 % slower: bench/render.py gave 0.66-0.78
-of the bare loop against 0.78-1.11). Only anti-aliased edge pixels differ.
+of its minimal bare loop against 0.78-1.11 for this pipeline). Only anti-aliased edge pixels
+differ.
 
 Rows come back top-first because the projection flips y (with the front-face winding flipped
 to match), so no copy is spent reversing rows.
