@@ -220,6 +220,28 @@ class Framing:
         m[:3, 3] = self.center - rot @ self.center
         return m
 
+    def screen_region(self, radius: float, width: int, height: int,
+                      pad: int = 2) -> tuple[int, int, int, int]:
+        """Pixel rectangle ``(x, y, w, h)`` outside which nothing within ``radius`` of the
+        rotation centre can appear, at any turntable angle (the turn leaves that sphere
+        where it is). The camera looks at the centre, so the sphere projects to a disk
+        centred in the frame, of angular radius asin(radius / distance); ``pad`` pixels are
+        added for anti-aliasing. The rectangle is symmetric, so rows may be counted from
+        the top or the bottom. The whole frame when the sphere reaches the camera.
+        """
+        if radius >= 0.999 * self.distance:
+            return 0, 0, width, height
+        reach = math.tan(math.asin(radius / self.distance))
+        tan_y = math.tan(math.radians(self.fov_y) / 2)
+
+        def span(size: int, extent: float) -> tuple[int, int]:
+            lo = max(0, math.floor(size / 2 * (1 - extent)) - pad)
+            return lo, size - 2 * lo
+
+        x, w = span(width, reach / (tan_y * self.aspect))
+        y, h = span(height, reach / tan_y)
+        return x, y, w, h
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "camera": {

@@ -241,3 +241,52 @@ def test_full_hd_frame():
     assert frame.shape == (1080, 1920, 3) and frame.dtype == np.uint8
     assert tuple(frame[0, 0]) == (128, 128, 128)
     assert frame[540, 960].sum() > 3 * 128
+
+
+def _frames_cropped_and_full(model: Model, mode: str, framing_model: Model | None = None,
+                             **overrides) -> tuple[list[np.ndarray], list[np.ndarray], tuple]:
+    """Every frame of a short turntable, drawn cropped to the model's screen region and
+    drawn whole, with the framing of ``framing_model`` (default: the model itself)."""
+    from renderer.turntable import _frame_renderer, _prepare
+
+    options = {**SMALL, "duration": 4, "fps": 2, **overrides}
+    camera_from = None
+    if framing_model is not None:
+        scene = load_scene(None, **options)
+        camera_from = {**fit_framing(framing_model.bounds, scene).to_dict()}
+    prepared = _prepare(model, None, camera_from, None, False, options)
+    cropped, whole = [], []
+    with _frame_renderer(prepared, "auto") as renderer:
+        for degrees in (0.0, 45.0, 100.0, 215.0, 300.0):
+            renderer.crop_to_model = True
+            cropped.append(renderer.render(prepared.framing, degrees, mode).copy())
+            renderer.crop_to_model = False
+            whole.append(renderer.render(prepared.framing, degrees, mode).copy())
+        region = renderer._region(prepared.framing)
+    return cropped, whole, region
+
+
+@pytest.mark.parametrize("mode", ["shaded", "albedo"])
+def test_cropped_frames_equal_whole_frames(mode):
+    # Clearing, resolving and reading only the model's screen region must change no pixel:
+    # an off-centre elongated model (its bounding box is not a sphere), and a model framed
+    # by a smaller one's camera (as distorted versions are), which reaches beyond the
+    # reference's sphere.
+    rng = np.random.default_rng(3)
+    texture = rng.integers(0, 256, (16, 16, 3), dtype=np.uint8)
+    long_box = trimesh.creation.box(extents=(2.0, 0.3, 0.6))
+    long_box.apply_translation((0.4, 0.1, -0.2))
+    uvs = (long_box.vertices[:, :2] - long_box.vertices[:, :2].min(0)) / 2
+    box = Model(Path("box.obj"), [Mesh(long_box.vertices.astype(np.float32),
+                                       long_box.faces.astype(np.uint32), 0,
+                                       uvs.astype(np.float32))],
+                [Material("m", np.ones(4, np.float32), Texture(rgba(texture), "<test>"))])
+    cropped, whole, region = _frames_cropped_and_full(box, mode)
+    assert region[2] < SMALL["width"]  # the crop did take place
+    for a, b in zip(cropped, whole, strict=True):
+        np.testing.assert_array_equal(a, b)
+        assert (a != 128).any()  # the model is in the frame
+    small = quad_model(rgba(texture), size=0.6)
+    cropped, whole, _ = _frames_cropped_and_full(box, mode, framing_model=small)
+    for a, b in zip(cropped, whole, strict=True):
+        np.testing.assert_array_equal(a, b)

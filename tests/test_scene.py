@@ -125,3 +125,25 @@ def test_bad_scene_values_and_names_are_usage_errors(tmp_path):
         load_scene(bad)
     with pytest.raises(UsageError, match="gives no frame"):
         load_scene(duration=0.01, fps=10)
+
+
+def test_screen_region_holds_the_projected_sphere_tightly():
+    scene = load_scene(None, width=320, height=180)
+    framing = fit_framing(np.array([[-1.0, -0.5, -0.3], [1.2, 0.9, 0.4]]), scene)
+    view, proj = framing.view_matrix(), framing.projection_matrix()
+    for radius in (0.3, 0.8, framing.radius):
+        x, y, w, h = framing.screen_region(radius, scene.width, scene.height, pad=0)
+        assert (x, y) == (scene.width - x - w, scene.height - y - h)  # symmetric
+        # points on the sphere about the rotation centre, at every angle the turn can take
+        rng = np.random.default_rng(0)
+        d = rng.normal(size=(20000, 3))
+        pts = framing.center + radius * d / np.linalg.norm(d, axis=1, keepdims=True)
+        clip = (proj @ view @ np.c_[pts, np.ones(len(pts))].T).T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        col = (ndc[:, 0] + 1) / 2 * scene.width
+        row = (ndc[:, 1] + 1) / 2 * scene.height
+        assert col.min() >= x and col.max() <= x + w
+        assert row.min() >= y and row.max() <= y + h
+        assert col.min() < x + 1.5 and row.min() < y + 1.5  # tight: within a pixel or so
+        assert w < scene.width  # the default framing never needs the whole width
+    assert framing.screen_region(10 * framing.distance, 320, 180) == (0, 0, 320, 180)

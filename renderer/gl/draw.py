@@ -14,6 +14,12 @@ differ.
 
 Rows come back top-first because the projection flips y (with the front-face winding flipped
 to match), so no copy is spent reversing rows.
+
+Only the part of the frame the model can reach is cleared, resolved and read back: the
+projection of the sphere about the rotation centre that holds every vertex, which the turn
+leaves in place (``Framing.screen_region``; about half of a 16:9 frame with the default
+framing). The rest is background by construction and is filled in directly. Clearing,
+resolving and reading a 1920x1080 4x MSAA frame costs ~17 ms on llvmpipe whatever is drawn.
 """
 
 from __future__ import annotations
@@ -82,6 +88,9 @@ class FrameRenderer:
         self._gpu_textures = self._upload_textures()
         self._batches = [self._upload_mesh(i, n) for i, n in enumerate(normals)]
         self._make_framebuffers()
+        self.crop_to_model = True  # False draws the whole frame (tests compare both)
+        self._regions: dict[bytes, tuple[int, int, int, int]] = {}
+        self._region_pixels = np.empty(0, np.uint8)
 
     # --- upload ---------------------------------------------------------------------------
 
@@ -196,6 +205,18 @@ class FrameRenderer:
         self._read_fbo = (ctx.framebuffer([ctx.renderbuffer(size, 4)]) if samples
                           else self._draw_fbo)
         self._clear = tuple(c / 255.0 for c in self.scene.background)
+        # An 8-bit target stores c / 255 as exactly c: the background pixels as read back.
+        self._background = np.array(self.scene.background, np.uint8)
+
+    def _region(self, framing: Framing) -> tuple[int, int, int, int]:
+        """The model's screen region for this camera, computed once per rotation centre."""
+        key = np.concatenate([framing.center, framing.eye, [framing.fov_y, framing.aspect]])
+        cache_key = key.tobytes()
+        if cache_key not in self._regions:
+            radius = max((float(np.linalg.norm(mesh.positions - framing.center, axis=1).max())
+                          for mesh in self.model.meshes if len(mesh.positions)), default=0.0)
+            self._regions[cache_key] = framing.screen_region(radius, self.width, self.height)
+        return self._regions[cache_key]
 
     # --- drawing --------------------------------------------------------------------------
 
@@ -216,12 +237,14 @@ class FrameRenderer:
             "u_cos_outer": np.float32(np.cos(np.radians(framing.cone_outer))).tobytes(),
         }
 
+        full = (0, 0, self.width, self.height)
+        region = self._region(framing) if self.crop_to_model else full
         self._draw_fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE)
         # The y flip mirrors the image, so counter-clockwise triangles now appear clockwise.
         ctx.front_face = "cw"
-        self._draw_fbo.clear(*self._clear, 1.0, depth=1.0)
+        self._draw_fbo.clear(*self._clear, 1.0, depth=1.0, viewport=region)
         for batch in self._batches:
             vao = self._vertex_array(batch, shaded)
             program = vao.program
@@ -239,10 +262,25 @@ class FrameRenderer:
             vao.render(moderngl.TRIANGLES)
         ctx.front_face = "ccw"
         if self._read_fbo is not self._draw_fbo:
+            ctx.scissor = region  # a blit honours the scissor box: resolve only the region
             ctx.copy_framebuffer(self._read_fbo, self._draw_fbo)
+            ctx.scissor = None
         if out is None:
             out = np.empty((self.height, self.width, 3), dtype=np.uint8)
-        self._read_fbo.read_into(out, components=3, alignment=1)
+        if region == full:
+            self._read_fbo.read_into(out, components=3, alignment=1)
+            return out
+        x, y, w, h = region
+        if self._region_pixels.size != w * h * 3:
+            self._region_pixels = np.empty((h, w, 3), np.uint8)
+        self._read_fbo.read_into(self._region_pixels, viewport=region, components=3,
+                                 alignment=1)
+        # Framebuffer row y is image row y (the projection flips y); the region is symmetric.
+        out[:y] = self._background
+        out[y + h:] = self._background
+        out[y:y + h, :x] = self._background
+        out[y:y + h, x + w:] = self._background
+        out[y:y + h, x:x + w] = self._region_pixels
         return out
 
     def release(self) -> None:
