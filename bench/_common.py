@@ -55,8 +55,14 @@ def generated_model(rings: int = 499, segments: int = 502, texture_size: int = 4
     phi = np.linspace(0.0, 2 * np.pi, segments + 1)      # last column duplicates the first
     t, p = np.meshgrid(theta, phi, indexing="ij")
     radius = 1.0 + 0.04 * np.sin(9 * t) * np.sin(7 * p) + 0.015 * np.sin(41 * t + 3 * p)
-    positions = np.stack([radius * np.sin(t) * np.sin(p), radius * np.cos(t),
-                          radius * np.sin(t) * np.cos(p)], axis=-1).reshape(-1, 3)
+    grid = np.stack([radius * np.sin(t) * np.sin(p), radius * np.cos(t),
+                     radius * np.sin(t) * np.cos(p)], axis=-1)
+    # Make the duplicates exact, as a scan's seam copies are: sin(2 pi) and sin(pi) are not
+    # 0 in floating point, which would leave the seam and the poles open and unwelded.
+    grid[:, -1] = grid[:, 0]
+    grid[0, :] = grid[0, 0]
+    grid[-1, :] = grid[-1, 0]
+    positions = grid.reshape(-1, 3)
     uvs = np.stack([p / (2 * np.pi), 1.0 - t / np.pi], axis=-1).reshape(-1, 2)
     row = np.arange(rings)[:, None] * (segments + 1)
     col = np.arange(segments)[None, :]

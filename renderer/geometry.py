@@ -7,14 +7,9 @@ import numpy as np
 from .model import Model
 
 
-def welded_vertex_normals(model: Model) -> list[np.ndarray]:
-    """Area-weighted vertex normals computed from positions only, per mesh of ``model``.
-
-    Vertices are welded by exact position over the whole model before accumulating face
-    normals, so copies of a vertex split by a UV seam or a material boundary receive the same
-    normal and the seam leaves no shading crease. Using positions only (never the file's
-    normals) treats a reference and its distorted versions alike.
-    """
+def _welded(model: Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All positions (float32), all faces (indices into them), the welded vertex index of
+    each position, and each mesh's offset into the positions."""
     positions = np.concatenate([m.positions for m in model.meshes]).astype(np.float32)
     offsets = np.cumsum([0] + [len(m.positions) for m in model.meshes])
     faces = np.concatenate([m.faces.astype(np.int64) + offsets[i]
@@ -23,7 +18,56 @@ def welded_vertex_normals(model: Model) -> list[np.ndarray]:
     # several times faster than np.unique(axis=0).
     keys = np.ascontiguousarray(positions + np.float32(0.0)).view(np.dtype((np.void, 12)))
     _, weld = np.unique(keys.ravel(), return_inverse=True)
-    weld = weld.reshape(-1)
+    return positions, faces, weld.reshape(-1), offsets
+
+
+def closed_and_outward(model: Model) -> bool:
+    """True when no back face can ever be the nearest surface seen from outside the model.
+
+    That holds when the welded mesh (positions merged across seams and materials) is closed
+    and consistently oriented, i.e. every edge joins exactly two faces that run along it in
+    opposite directions, and every connected part encloses positive volume (its faces wind
+    counter-clockwise seen from outside). A ray from a camera outside the model then meets
+    a front face first, so culling back faces changes no pixel; it halves the triangles
+    llvmpipe sets up and rasterises. Degenerate faces (a repeated vertex) are ignored.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if not model.meshes or not sum(len(m.faces) for m in model.meshes):
+        return False
+    positions, faces, weld, _ = _welded(model)
+    welded = weld[faces]
+    keep = ((welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2])
+            & (welded[:, 2] != welded[:, 0]))
+    welded, faces = welded[keep], faces[keep]
+    if not len(welded):
+        return False
+    start, end = welded.ravel(), np.roll(welded, -1, axis=1).ravel()
+    n = int(weld.max()) + 1
+    edges = np.sort(start * n + end)
+    if np.any(edges[1:] == edges[:-1]):  # an edge run twice the same way, or shared by >2
+        return False
+    if not np.array_equal(edges, np.sort(end * n + start)):  # an edge without its twin
+        return False
+    graph = coo_matrix((np.ones(len(start), np.int8), (start, end)), shape=(n, n))
+    parts, label = connected_components(graph, directed=False)
+    corners = positions.astype(np.float64)[faces]
+    six_volume = np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2]))
+    volume = np.bincount(label[welded[:, 0]], weights=six_volume, minlength=parts)
+    used = np.bincount(label[welded[:, 0]], minlength=parts) > 0
+    return bool(np.all(volume[used] > 0))
+
+
+def welded_vertex_normals(model: Model) -> list[np.ndarray]:
+    """Area-weighted vertex normals computed from positions only, per mesh of ``model``.
+
+    Vertices are welded by exact position over the whole model before accumulating face
+    normals, so copies of a vertex split by a UV seam or a material boundary receive the same
+    normal and the seam leaves no shading crease. Using positions only (never the file's
+    normals) treats a reference and its distorted versions alike.
+    """
+    positions, faces, weld, offsets = _welded(model)
     corners = positions.astype(np.float64)[faces]
     # The cross product's length is twice the triangle area: the weighting comes for free.
     face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])

@@ -174,6 +174,7 @@ def _sidecar(prepared: _Prepared, renderer: Any, mode: str, clip: Path, codec: s
             "bounds": model.bounds.tolist(),
         },
         "normals": scene.normals,
+        "back_faces_culled": renderer.cull_back_faces,
         "gl": renderer.gl.describe(),
         "warnings": list(model.warnings) + list(renderer.warnings),
     }

@@ -290,3 +290,51 @@ def test_cropped_frames_equal_whole_frames(mode):
     cropped, whole, _ = _frames_cropped_and_full(box, mode, framing_model=small)
     for a, b in zip(cropped, whole, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _mesh_model(vertices, faces, name="m.obj") -> Model:
+    return Model(Path(name), [Mesh(np.asarray(vertices, np.float32),
+                                   np.asarray(faces, np.uint32), 0)],
+                 [Material("white", np.ones(4, np.float32))])
+
+
+def test_closed_and_outward_recognises_closed_surfaces():
+    from renderer.geometry import closed_and_outward
+
+    box = trimesh.creation.box()
+    assert closed_and_outward(_mesh_model(box.vertices, box.faces))
+    assert not closed_and_outward(_mesh_model(box.vertices, box.faces[:, ::-1]))  # inside out
+    assert not closed_and_outward(_mesh_model(box.vertices, box.faces[1:]))  # a hole
+    assert not closed_and_outward(quad_model(None))  # open
+    # Seams and materials split vertices, but welded by position the sphere stays closed.
+    assert closed_and_outward(split_along_seam(white_sphere(2)))
+    # Two closed parts are fine; one of them inside out is not.
+    far = box.vertices + [3.0, 0.0, 0.0]
+    both = np.concatenate([box.vertices, far])
+    assert closed_and_outward(_mesh_model(both, np.concatenate([box.faces, box.faces + 8])))
+    assert not closed_and_outward(_mesh_model(both, np.concatenate([box.faces,
+                                                                    box.faces[:, ::-1] + 8])))
+    # A sheet of two opposite triangles encloses nothing: its back faces are visible.
+    sheet = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    assert not closed_and_outward(_mesh_model(sheet, [[0, 1, 2], [0, 2, 1]]))
+
+
+@pytest.mark.parametrize("mode", ["shaded", "albedo"])
+def test_culling_back_faces_of_a_closed_model_changes_no_visible_pixel(mode):
+    from renderer.turntable import _frame_renderer, _prepare
+
+    model = split_along_seam(white_sphere(4))
+    prepared = _prepare(model, None, None, None, False, {**SMALL, "width": 320, "height": 180})
+    with _frame_renderer(prepared, "auto") as renderer:
+        assert renderer.cull_back_faces
+        for degrees in (0.0, 130.0):
+            culled = renderer.render(prepared.framing, degrees, mode).copy()
+            renderer.cull_back_faces = False
+            drawn = renderer.render(prepared.framing, degrees, mode).copy()
+            renderer.cull_back_faces = True
+            differ = np.abs(culled.astype(int) - drawn).max(axis=2) > 1
+            # at most a few silhouette samples where a back face won a depth tie
+            assert differ.mean() < 1e-3, differ.sum()
+    with _frame_renderer(_prepare(quad_model(None), None, None, None, False, SMALL),
+                         "auto") as renderer:
+        assert not renderer.cull_back_faces

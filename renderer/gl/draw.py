@@ -20,6 +20,12 @@ projection of the sphere about the rotation centre that holds every vertex, whic
 leaves in place (``Framing.screen_region``; about half of a 16:9 frame with the default
 framing). The rest is background by construction and is filled in directly. Clearing,
 resolving and reading a 1920x1080 4x MSAA frame costs ~17 ms on llvmpipe whatever is drawn.
+
+Back faces are culled when the model is closed and outward-oriented
+(``geometry.closed_and_outward``): then none can be the nearest surface, and skipping them
+halves the triangles llvmpipe sets up and shades (2x the frame rate on a closed 500k-face
+mesh). Without culling a back face adjacent to a silhouette can win a depth tie for a few
+edge samples; with it those samples show the front face, as they should.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import moderngl
 import numpy as np
 from PIL import Image
 
+from ..geometry import closed_and_outward
 from ..model import Model, Texture
 from ..resources import shader_source
 from ..scene import Framing, Scene
@@ -89,6 +96,8 @@ class FrameRenderer:
         self._batches = [self._upload_mesh(i, n) for i, n in enumerate(normals)]
         self._make_framebuffers()
         self.crop_to_model = True  # False draws the whole frame (tests compare both)
+        # Two-sided lighting needs back faces only where they can be seen.
+        self.cull_back_faces = closed_and_outward(model)
         self._regions: dict[bytes, tuple[int, int, int, int]] = {}
         self._region_pixels = np.empty(0, np.uint8)
 
@@ -241,7 +250,11 @@ class FrameRenderer:
         region = self._region(framing) if self.crop_to_model else full
         self._draw_fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
-        ctx.disable(moderngl.CULL_FACE)
+        if self.cull_back_faces:
+            ctx.enable(moderngl.CULL_FACE)
+            ctx.cull_face = "back"
+        else:
+            ctx.disable(moderngl.CULL_FACE)
         # The y flip mirrors the image, so counter-clockwise triangles now appear clockwise.
         ctx.front_face = "cw"
         self._draw_fbo.clear(*self._clear, 1.0, depth=1.0, viewport=region)
