@@ -456,8 +456,12 @@ def iter_frames(path: Path | str, kind: str = "y", *,
         frame_bytes = w * h
     else:
         out_args, frame_bytes = ["-pix_fmt", "rgb24"], 3 * w * h
+    # -xerror alone misses corruption now and then: with frame threads the h264 decoder may
+    # conceal a damaged slice and report success (1 run in 10 here). err_detect=explode
+    # makes every detected error a decoding failure, in every run.
     cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-xerror",
-           *_input_args(path), "-map", "0:v:0", *out_args, "-f", "rawvideo", "pipe:1"]
+           "-err_detect", "explode", *_input_args(path), "-map", "0:v:0", *out_args,
+           "-f", "rawvideo", "pipe:1"]
     with tempfile.TemporaryFile() as err:
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, bufsize=0)
