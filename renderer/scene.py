@@ -242,6 +242,38 @@ class Framing:
         y, h = span(height, reach / tan_y)
         return x, y, w, h
 
+    def swept_region(self, radius: float, axial_radius: float, low: float, high: float,
+                     width: int, height: int, pad: int = 2) -> tuple[int, int, int, int]:
+        """Pixel rectangle ``(x, y, w, h)``, y counted in rows from the top, outside which a
+        turning model never appears: one whose vertices lie within ``radius`` of the rotation
+        centre and within ``axial_radius`` of the turntable axis, between ``low`` and ``high``
+        along it (relative to the centre). The turn sweeps such a model through that sphere
+        and that cylinder; this is the intersection of ``screen_region`` (the sphere) with
+        the bounding rectangle of a 16-sided prism around the cylinder, projected."""
+        sx, sy, sw, sh = self.screen_region(radius, width, height, pad)
+        sides = 16
+        angles = 2 * math.pi * np.arange(sides) / sides
+        circumscribed = axial_radius / math.cos(math.pi / sides)
+        up = up_vector(self.up)
+        side = np.cross(up, front_vector(self.up))
+        front = front_vector(self.up)
+        ring = (np.outer(np.cos(angles), side) + np.outer(np.sin(angles), front)) * circumscribed
+        corners = np.concatenate([ring + up * low, ring + up * high]) + self.center
+        clip = (self.projection_matrix() @ self.view_matrix()
+                @ np.c_[corners, np.ones(len(corners))].T).T
+        if np.any(clip[:, 3] <= 1e-9 * self.distance):  # a corner at or behind the camera
+            return sx, sy, sw, sh
+        ndc = clip[:, :2] / clip[:, 3:]
+        cols = (ndc[:, 0] + 1) / 2 * width
+        rows = (1 - ndc[:, 1]) / 2 * height
+        x0 = max(sx, math.floor(cols.min()) - pad)
+        x1 = min(sx + sw, math.ceil(cols.max()) + pad)
+        y0 = max(sy, math.floor(rows.min()) - pad)
+        y1 = min(sy + sh, math.ceil(rows.max()) + pad)
+        if x1 <= x0 or y1 <= y0:  # nothing to draw; keep a valid (empty-ish) rectangle
+            return sx, sy, sw, sh
+        return x0, y0, x1 - x0, y1 - y0
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "camera": {

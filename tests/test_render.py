@@ -266,8 +266,8 @@ def _frames_cropped_and_full(model: Model, mode: str, framing_model: Model | Non
     return cropped, whole, region
 
 
-@pytest.mark.parametrize("mode", ["shaded", "albedo"])
-def test_cropped_frames_equal_whole_frames(mode):
+@pytest.mark.parametrize(("mode", "up"), [("shaded", "y"), ("albedo", "y"), ("shaded", "z")])
+def test_cropped_frames_equal_whole_frames(mode, up):
     # Clearing, resolving and reading only the model's screen region must change no pixel:
     # an off-centre elongated model (its bounding box is not a sphere), and a model framed
     # by a smaller one's camera (as distorted versions are), which reaches beyond the
@@ -281,13 +281,13 @@ def test_cropped_frames_equal_whole_frames(mode):
                                        long_box.faces.astype(np.uint32), 0,
                                        uvs.astype(np.float32))],
                 [Material("m", np.ones(4, np.float32), Texture(rgba(texture), "<test>"))])
-    cropped, whole, region = _frames_cropped_and_full(box, mode)
-    assert region[2] < SMALL["width"]  # the crop did take place
+    cropped, whole, region = _frames_cropped_and_full(box, mode, up=up)
+    assert region[2] * region[3] < 0.5 * SMALL["width"] * SMALL["height"]  # a real crop
     for a, b in zip(cropped, whole, strict=True):
         np.testing.assert_array_equal(a, b)
         assert (a != 128).any()  # the model is in the frame
     small = quad_model(rgba(texture), size=0.6)
-    cropped, whole, _ = _frames_cropped_and_full(box, mode, framing_model=small)
+    cropped, whole, _ = _frames_cropped_and_full(box, mode, framing_model=small, up=up)
     for a, b in zip(cropped, whole, strict=True):
         np.testing.assert_array_equal(a, b)
 

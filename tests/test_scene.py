@@ -13,6 +13,7 @@ from renderer.scene import (
     load_scene,
     rotation_about,
     turntable_angles,
+    up_vector,
 )
 
 
@@ -147,3 +148,30 @@ def test_screen_region_holds_the_projected_sphere_tightly():
         assert col.min() < x + 1.5 and row.min() < y + 1.5  # tight: within a pixel or so
         assert w < scene.width  # the default framing never needs the whole width
     assert framing.screen_region(10 * framing.distance, 320, 180) == (0, 0, 320, 180)
+
+
+@pytest.mark.parametrize("up", ["y", "z"])
+def test_swept_region_holds_every_turned_point(up):
+    scene = load_scene(None, width=320, height=180, up=up)
+    lo, hi = np.array([-1.2, -0.2, -0.5]), np.array([0.9, 0.3, 0.6])
+    framing = fit_framing(np.array([lo, hi]), scene)
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(lo, hi, size=(4000, 3))
+    axis = up_vector(up)
+    offsets = pts - framing.center
+    along = offsets @ axis
+    axial = np.linalg.norm(offsets - np.outer(along, axis), axis=1)
+    radius = float(np.linalg.norm(offsets, axis=1).max())
+    x, y, w, h = framing.swept_region(radius, float(axial.max()), float(along.min()),
+                                      float(along.max()), 320, 180, pad=0)
+    view, proj = framing.view_matrix(), framing.projection_matrix()
+    for degrees in np.linspace(0, 360, 37):
+        turned = (framing.model_matrix(float(degrees)) @ np.c_[pts, np.ones(len(pts))].T).T
+        clip = (proj @ view @ turned.T).T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        col = (ndc[:, 0] + 1) / 2 * 320
+        row = (1 - ndc[:, 1]) / 2 * 180  # rows from the top
+        assert col.min() >= x and col.max() <= x + w
+        assert row.min() >= y and row.max() <= y + h
+    # a flat model needs far fewer rows than its bounding sphere
+    assert h < 0.7 * framing.screen_region(radius, 320, 180, pad=0)[3]

@@ -16,10 +16,11 @@ Rows come back top-first because the projection flips y (with the front-face win
 to match), so no copy is spent reversing rows.
 
 Only the part of the frame the model can reach is cleared, resolved and read back: the
-projection of the sphere about the rotation centre that holds every vertex, which the turn
-leaves in place (``Framing.screen_region``; about half of a 16:9 frame with the default
-framing). The rest is background by construction and is filled in directly. Clearing,
-resolving and reading a 1920x1080 4x MSAA frame costs ~17 ms on llvmpipe whatever is drawn.
+projection of the sphere about the rotation centre and of the cylinder about the turntable
+axis that hold every vertex, which the turn leaves in place (``Framing.swept_region``; 5-30 %
+of a 16:9 frame for the shared models with the default framing). The rest is background
+by construction and is filled in directly. Clearing, resolving and reading a 1920x1080 4x
+MSAA frame costs ~17 ms on llvmpipe whatever is drawn.
 
 Back faces are culled when the model is closed and outward-oriented
 (``geometry.closed_and_outward``): then none can be the nearest surface, and skipping them
@@ -39,7 +40,7 @@ from PIL import Image
 from ..geometry import closed_and_outward
 from ..model import Model, Texture
 from ..resources import shader_source
-from ..scene import Framing, Scene
+from ..scene import Framing, Scene, up_vector
 from .context import GLContext
 
 _GL_SRGB8_ALPHA8 = 0x8C43
@@ -224,9 +225,15 @@ class FrameRenderer:
         key = np.concatenate([framing.center, framing.eye, [framing.fov_y, framing.aspect]])
         cache_key = key.tobytes()
         if cache_key not in self._regions:
-            radius = max((float(np.linalg.norm(mesh.positions - framing.center, axis=1).max())
-                          for mesh in self.model.meshes if len(mesh.positions)), default=0.0)
-            self._regions[cache_key] = framing.screen_region(radius, self.width, self.height)
+            offsets = np.concatenate([m.positions for m in self.model.meshes]).astype(
+                np.float64) - framing.center
+            if not len(offsets):
+                return 0, 0, self.width, self.height
+            along = offsets @ up_vector(framing.up)
+            axial = np.linalg.norm(offsets - np.outer(along, up_vector(framing.up)), axis=1)
+            self._regions[cache_key] = framing.swept_region(
+                float(np.linalg.norm(offsets, axis=1).max()), float(axial.max()),
+                float(along.min()), float(along.max()), self.width, self.height)
         return self._regions[cache_key]
 
     # --- drawing --------------------------------------------------------------------------
@@ -290,7 +297,7 @@ class FrameRenderer:
             self._region_pixels = np.empty((h, w, 3), np.uint8)
         self._read_fbo.read_into(self._region_pixels, viewport=region, components=3,
                                  alignment=1)
-        # Framebuffer row y is image row y (the projection flips y); the region is symmetric.
+        # Framebuffer row y is image row y from the top: the projection flips y.
         bg = self._background
         out[:y] = bg[:y]
         out[y + h:] = bg[y + h:]
