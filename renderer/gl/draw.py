@@ -221,9 +221,9 @@ class FrameRenderer:
         self._background[:] = np.array(self.scene.background, np.uint8)
 
     def _region(self, framing: Framing) -> tuple[int, int, int, int]:
-        """The model's screen region for this camera, computed once per rotation centre."""
+        """The model's screen region for this camera, computed once per camera."""
         key = np.concatenate([framing.center, framing.eye, [framing.fov_y, framing.aspect]])
-        cache_key = key.tobytes()
+        cache_key = key.tobytes() + framing.up.encode()
         if cache_key not in self._regions:
             offsets = np.concatenate([m.positions for m in self.model.meshes]).astype(
                 np.float64) - framing.center
@@ -293,7 +293,7 @@ class FrameRenderer:
             self._read_fbo.read_into(out, components=3, alignment=1)
             return out
         x, y, w, h = region
-        if self._region_pixels.size != w * h * 3:
+        if self._region_pixels.shape != (h, w, 3):
             self._region_pixels = np.empty((h, w, 3), np.uint8)
         self._read_fbo.read_into(self._region_pixels, viewport=region, components=3,
                                  alignment=1)
