@@ -254,9 +254,8 @@ class Framing:
         sides = 16
         angles = 2 * math.pi * np.arange(sides) / sides
         circumscribed = axial_radius / math.cos(math.pi / sides)
-        up = up_vector(self.up)
-        side = np.cross(up, front_vector(self.up))
-        front = front_vector(self.up)
+        up, front = up_vector(self.up), front_vector(self.up)
+        side = np.cross(up, front)
         ring = (np.outer(np.cos(angles), side) + np.outer(np.sin(angles), front)) * circumscribed
         corners = np.concatenate([ring + up * low, ring + up * high]) + self.center
         clip = (self.projection_matrix() @ self.view_matrix()

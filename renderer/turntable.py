@@ -14,7 +14,7 @@ import numpy as np
 from . import __version__
 from .atomic import write_text_atomic
 from .errors import RendererError, UsageError
-from .geometry import file_normals, welded_vertex_normals
+from .geometry import closed_and_outward, file_normals, weld, welded_vertex_normals
 from .hashing import file_sha256
 from .model import Model
 from .progress import Progress
@@ -93,9 +93,12 @@ def _frame_renderer(prepared: _Prepared, backend: str) -> Iterator[Any]:
 
     gl = create_context(backend)
     try:
-        normals = (welded_vertex_normals(prepared.model) if prepared.scene.normals == "computed"
-                   else file_normals(prepared.model))
-        renderer = FrameRenderer(gl, prepared.model, prepared.scene, normals)
+        model = prepared.model
+        welded = weld(model)  # once, for the normals and for the culling decision
+        normals = (welded_vertex_normals(model, welded) if prepared.scene.normals == "computed"
+                   else file_normals(model, welded))
+        renderer = FrameRenderer(gl, model, prepared.scene, normals,
+                                 cull_back_faces=closed_and_outward(model, welded))
         try:
             yield renderer
         finally:

@@ -14,7 +14,7 @@ import pytest
 from scipy.ndimage import gaussian_filter
 from scipy.signal import correlate2d
 
-from renderer.metrics import msssim, psnr, score_clips, video_dct
+from renderer.metrics import mse, msssim, psnr, score_clips, video_dct
 from renderer.metrics.dct import MPEG2_INTRA_QUANT, block_dct, dct_matrix, jnd, video_dct_many
 from renderer.metrics.msssim import min_size
 from renderer.video import ffmpeg_exe, iter_frames
@@ -238,3 +238,13 @@ def test_dct_ignores_partial_edge_blocks() -> None:
     assert video_dct(a, b) == 0.0
     with pytest.raises(ValueError, match="smaller than one 8x8 block"):
         video_dct(a[:7], a[:7])
+
+
+def test_mixed_input_types_are_promoted_not_truncated() -> None:
+    rng = np.random.default_rng(13)
+    a = rng.integers(0, 256, (170, 180)).astype(np.uint8)
+    b = a.astype(np.float32) + 0.5
+    assert mse(a, b) == pytest.approx(0.25)
+    wide = a.astype(np.int64)
+    assert mse(wide, wide + 3) == pytest.approx(9.0)
+    assert msssim(a, b) == pytest.approx(msssim(a.astype(np.float32), b), abs=1e-9)

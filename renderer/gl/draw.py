@@ -37,7 +37,6 @@ import moderngl
 import numpy as np
 from PIL import Image
 
-from ..geometry import closed_and_outward
 from ..model import Model, Texture
 from ..resources import shader_source
 from ..scene import Framing, Scene, up_vector
@@ -84,7 +83,7 @@ class FrameRenderer:
     """Draws one model with one scene; reuse it for every frame of a clip."""
 
     def __init__(self, gl: GLContext, model: Model, scene: Scene,
-                 normals: list[np.ndarray]) -> None:
+                 normals: list[np.ndarray], *, cull_back_faces: bool) -> None:
         self.gl = gl
         self.ctx = gl.ctx
         self.scene = scene
@@ -97,8 +96,9 @@ class FrameRenderer:
         self._batches = [self._upload_mesh(i, n) for i, n in enumerate(normals)]
         self._make_framebuffers()
         self.crop_to_model = True  # False draws the whole frame (tests compare both)
-        # Two-sided lighting needs back faces only where they can be seen.
-        self.cull_back_faces = closed_and_outward(model)
+        # Two-sided lighting needs back faces only where they can be seen: the caller says
+        # whether the model is closed (geometry.closed_and_outward).
+        self.cull_back_faces = cull_back_faces
         self._regions: dict[bytes, tuple[int, int, int, int]] = {}
         self._region_pixels = np.empty(0, np.uint8)
 
@@ -229,8 +229,9 @@ class FrameRenderer:
                 np.float64) - framing.center
             if not len(offsets):
                 return 0, 0, self.width, self.height
-            along = offsets @ up_vector(framing.up)
-            axial = np.linalg.norm(offsets - np.outer(along, up_vector(framing.up)), axis=1)
+            up = up_vector(framing.up)
+            along = offsets @ up
+            axial = np.linalg.norm(offsets - np.outer(along, up), axis=1)
             self._regions[cache_key] = framing.swept_region(
                 float(np.linalg.norm(offsets, axis=1).max()), float(axial.max()),
                 float(along.min()), float(along.max()), self.width, self.height)

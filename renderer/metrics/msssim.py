@@ -40,6 +40,8 @@ WEIGHTS = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333)
 WINDOW = 11
 SIGMA = 1.5
 K1, K2, L = 0.01, 0.03, 255.0
+# Input types OpenCV's arithmetic takes as they are (8-bit frames are exact in float32 too).
+_OPENCV_INPUTS = {np.dtype(np.uint8), np.dtype(np.float32), np.dtype(np.float64)}
 _STRIP = 64  # output rows per strip: the dozen maps of a strip fit in a 2 MB L2 cache
 
 
@@ -91,7 +93,7 @@ def _scale_maps(shape: tuple[int, int], scales: int) -> list[tuple[np.ndarray, n
 
 
 def _strip_maps(rows: int, width: int) -> np.ndarray:
-    """This thread's six (rows, width) float32 work maps for one strip width.
+    """This thread's six (rows, width) float32 work maps for one strip shape.
 
     Every map is reused from strip to strip and frame to frame. Allocating them afresh
     costs more than it seems: glibc hands large blocks freed by worker threads back to the
@@ -99,9 +101,9 @@ def _strip_maps(rows: int, width: int) -> np.ndarray:
     10 % of the scorer's CPU time).
     """
     strips = _scratch.strips
-    if width not in strips:
-        strips[width] = np.empty((6, rows, width), np.float32)
-    return strips[width]
+    if (rows, width) not in strips:
+        strips[rows, width] = np.empty((6, rows, width), np.float32)
+    return strips[rows, width]
 
 
 def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: float,
@@ -175,6 +177,8 @@ def msssim(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIGHTS,
         raise ValueError(f"MS-SSIM with {len(weights)} scales and a {window}x{window} window "
                          f"needs frames of at least {need}x{need} px, got "
                          f"{reference.shape[1]}x{reference.shape[0]}")
+    if reference.dtype != distorted.dtype or reference.dtype not in _OPENCV_INPUTS:
+        reference, distorted = (np.asarray(a, np.float32) for a in (reference, distorted))
     g = gaussian_1d(window, sigma).astype(np.float32)
     c1, c2 = (k1 * peak) ** 2, (k2 * peak) ** 2
     # Centre u on the frames' global mean so that second moments lose little to float32

@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 
 PSNR_CAP_DB = 100.0
+_OPENCV_DTYPES = {np.dtype(t) for t in (np.uint8, np.int8, np.uint16, np.int16, np.int32,
+                                        np.float32, np.float64)}
 
 
 def mse(reference: np.ndarray, distorted: np.ndarray) -> float:
@@ -17,8 +19,11 @@ def mse(reference: np.ndarray, distorted: np.ndarray) -> float:
     in float64, so for 8-bit frames the MSE matches ffmpeg's integer sum of squared errors.
     """
     _check_pair(reference, distorted)
-    a = np.ascontiguousarray(reference)
-    b = np.ascontiguousarray(distorted, dtype=a.dtype)
+    common = np.result_type(reference, distorted)
+    if common not in _OPENCV_DTYPES:  # e.g. int64, or uint8 against float32
+        common = np.dtype(np.float64)
+    a = np.ascontiguousarray(reference, dtype=common)
+    b = np.ascontiguousarray(distorted, dtype=common)
     if a.ndim > 2:  # OpenCV takes at most 4 channels: view colour frames as one plane
         a, b = a.reshape(a.shape[0], -1), b.reshape(a.shape[0], -1)
     return cv2.norm(a, b, cv2.NORM_L2SQR) / a.size
