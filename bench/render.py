@@ -40,6 +40,11 @@ import numpy as np
 
 WIDTH, HEIGHT, FPS, MSAA = 1920, 1080, 30, 4
 BARE_TARGET, PYRENDER_TARGET, RSS_TOLERANCE = 0.85, 3.0, 0.05
+# Frames rendered before timing starts, in every loop alike: the first (context, upload,
+# shader compilation) and a few that llvmpipe runs 10-80 % slower before it settles (its
+# scene bins and the framebuffers' pages being touched for the first time). A 450-frame clip
+# runs at the settled rate.
+WARMUP = 4
 DEFAULT_ASSETS = Path("/work/shared/assets")
 
 # name: (model file, explicit texture or None), relative to --assets.
@@ -260,17 +265,18 @@ the last frame (rows top-first)."""
 
 
 def ours_block(model: Any, mode: str, timed: int) -> Block:
-    """Seconds per frame of ``timed`` frames; frame 0 (context, upload) is not counted."""
+    """Seconds per frame of ``timed`` frames after ``WARMUP`` uncounted ones."""
     from renderer.turntable import turntable_frames
 
     wall: list[float] = []
     cpu: list[float] = []
     start: tuple[float, float] | None = None
     frame = None
-    for frame in turntable_frames(model, mode, width=WIDTH, height=HEIGHT,  # noqa: B007 - last frame kept
-                                  duration=(timed + 1) / FPS, fps=FPS, msaa=MSAA):
+    for i, frame in enumerate(turntable_frames(  # noqa: B007 - last frame kept
+            model, mode, width=WIDTH, height=HEIGHT, duration=(WARMUP + timed) / FPS,
+            fps=FPS, msaa=MSAA)):
         now = (time.perf_counter(), time.process_time())
-        if start is not None:
+        if start is not None and i >= WARMUP:
             wall.append(now[0] - start[0])
             cpu.append(now[1] - start[1])
         start = (time.perf_counter(), time.process_time())
@@ -283,7 +289,7 @@ def bare_block(model: Any, normals: list[np.ndarray], mode: str, timed: int,
     """The bare loop over the same angles and the same camera as ``ours_block``."""
     from renderer.scene import fit_framing, turntable_angles
 
-    scene = _scene(timed + 1)
+    scene = _scene(WARMUP + timed)
     framing = fit_framing(model.bounds, scene)
     view, projection = framing.view_matrix(), framing.projection_matrix()
     loop = BareLoop(model, normals, WIDTH, HEIGHT, MSAA, variant)
@@ -295,7 +301,7 @@ def bare_block(model: Any, normals: list[np.ndarray], mode: str, timed: int,
             start = (time.perf_counter(), time.process_time())
             frame = loop.frame(view @ framing.model_matrix(float(degrees)), projection,
                                framing, mode == "shaded")
-            if i:
+            if i >= WARMUP:
                 wall.append(time.perf_counter() - start[0])
                 cpu.append(time.process_time() - start[1])
     finally:
@@ -381,10 +387,11 @@ def pyrender_status(python: str) -> tuple[bool, str]:
 def pyrender_spec(model: Any, blocks: int, timed: int) -> dict[str, Any]:
     from renderer.scene import fit_framing, turntable_angles
 
-    scene = _scene(timed + 1)
+    scene = _scene(WARMUP + timed)
     framing = fit_framing(model.bounds, scene)
     view = framing.view_matrix()
     return {
+        "warmup": WARMUP,
         "width": WIDTH, "height": HEIGHT, "blocks": blocks,
         "modes": ["shaded", "albedo"],
         "fov_y": framing.fov_y, "near": framing.near, "far": framing.far,
@@ -465,12 +472,13 @@ def child_pyrender(npz: str, spec_file: str) -> None:
                 scene.set_pose(mesh_node, pose)
                 start = (time.perf_counter(), time.process_time())
                 color, _depth = renderer.render(scene, flags=flags[mode])
-                if i:
+                if i >= spec["warmup"]:
                     wall += time.perf_counter() - start[0]
                     used += time.process_time() - start[1]
             assert color.shape == (spec["height"], spec["width"], 3)
-            results[mode].append((len(poses) - 1) / wall)
-            cpu[mode].append(used / (len(poses) - 1))
+            timed = len(poses) - spec["warmup"]
+            results[mode].append(timed / wall)
+            cpu[mode].append(used / timed)
     renderer.delete()
     print(json.dumps({"fps_blocks": results, "cpu_s_per_frame_blocks": cpu}))
 

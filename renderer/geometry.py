@@ -32,43 +32,69 @@ def weld(model: Model) -> Weld:
     return Weld(positions, faces, index.reshape(-1), offsets)
 
 
-def closed_and_outward(model: Model, welded: Weld | None = None) -> bool:
-    """True when no back face can ever be the nearest surface seen from outside the model.
+def closed_parts(model: Model, welded: Weld | None = None) -> list[np.ndarray]:
+    """Per mesh of ``model``, which faces lie on a closed, outward-oriented part: those whose
+    back faces can never be the nearest surface seen from outside the model.
 
-    That holds when the welded mesh (positions merged across seams and materials) is closed
-    and consistently oriented, i.e. every edge joins exactly two faces that run along it in
-    opposite directions, and every connected part encloses positive volume (its faces wind
-    counter-clockwise seen from outside). A ray from a camera outside the model then meets
-    a front face first, so culling back faces changes no pixel; it halves the triangles
-    llvmpipe sets up and rasterises. Degenerate faces (a repeated vertex) are ignored.
-    ``welded`` is ``weld(model)`` if the caller has it already.
+    Parts are the sets of faces connected through shared edges of the welded mesh (positions
+    merged across seams and materials). A part is closed and consistently oriented when each
+    of its edges joins exactly two of its faces running along it in opposite directions, and
+    outward when it encloses positive volume (its faces wind counter-clockwise seen from
+    outside). A ray from a camera outside such a part enters it through one of its front
+    faces before it can meet one of its back faces, so culling that part's back faces
+    changes no pixel, whatever the other, open parts are. Degenerate faces (a repeated
+    vertex) belong to no part. ``welded`` is ``weld(model)`` if the caller has it already.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    if not model.meshes or not sum(len(m.faces) for m in model.meshes):
-        return False
+    if not sum(len(m.faces) for m in model.meshes):
+        return [np.zeros(0, bool) for _ in model.meshes]
     positions, faces, index, _ = welded or weld(model)
+    on_closed_part = np.zeros(len(faces), bool)
     corner = index[faces]
-    keep = ((corner[:, 0] != corner[:, 1]) & (corner[:, 1] != corner[:, 2])
-            & (corner[:, 2] != corner[:, 0]))
-    corner, faces = corner[keep], faces[keep]
-    if not len(corner):
-        return False
-    start, end = corner.ravel(), np.roll(corner, -1, axis=1).ravel()
-    n = int(index.max()) + 1
-    edges = np.sort(start * n + end)
-    if np.any(edges[1:] == edges[:-1]):  # an edge run twice the same way, or shared by >2
-        return False
-    if not np.array_equal(edges, np.sort(end * n + start)):  # an edge without its twin
-        return False
-    graph = coo_matrix((np.ones(len(start), np.int8), (start, end)), shape=(n, n))
-    parts, label = connected_components(graph, directed=False)
-    corners = positions.astype(np.float64)[faces]
-    six_volume = np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2]))
-    volume = np.bincount(label[corner[:, 0]], weights=six_volume, minlength=parts)
-    used = np.bincount(label[corner[:, 0]], minlength=parts) > 0
-    return bool(np.all(volume[used] > 0))
+    proper = np.flatnonzero((corner[:, 0] != corner[:, 1]) & (corner[:, 1] != corner[:, 2])
+                            & (corner[:, 2] != corner[:, 0]))
+    if len(proper):
+        corner = corner[proper]
+        start, end = corner.ravel(), np.roll(corner, -1, axis=1).ravel()
+        edge_face = np.repeat(np.arange(len(corner)), 3)
+        n = int(index.max()) + 1
+        directed = start * n + end
+        order = np.argsort(directed, kind="stable")
+        sorted_edges = directed[order]
+        repeated = np.zeros(len(directed), bool)  # run twice the same way, or shared by > 2
+        same = np.flatnonzero(sorted_edges[1:] == sorted_edges[:-1])
+        repeated[order[same]] = repeated[order[same + 1]] = True
+        twin_at = np.minimum(np.searchsorted(sorted_edges, end * n + start), len(order) - 1)
+        paired = (sorted_edges[twin_at] == end * n + start) & ~repeated
+        twin_face = edge_face[order[twin_at]]
+        graph = coo_matrix((np.ones(int(paired.sum()), np.int8),
+                            (edge_face[paired], twin_face[paired])),
+                           shape=(len(corner), len(corner)))
+        parts, label = connected_components(graph, directed=False)
+        open_part = np.bincount(label[edge_face[~paired]], minlength=parts) > 0
+        corners = positions.astype(np.float64)[faces[proper]]
+        six_volume = np.einsum("ij,ij->i", corners[:, 0],
+                               np.cross(corners[:, 1], corners[:, 2]))
+        volume = np.bincount(label, weights=six_volume, minlength=parts)
+        on_closed_part[proper] = (~open_part & (volume > 0))[label]
+    face_offsets = np.cumsum([0] + [len(m.faces) for m in model.meshes])
+    return [on_closed_part[face_offsets[i]:face_offsets[i + 1]]
+            for i in range(len(model.meshes))]
+
+
+def hull_points(model: Model) -> np.ndarray:
+    """The vertices of the convex hull of the model's positions (float64): the points whose
+    projection bounds the model's in any view. All the distinct positions when they span
+    no volume (a flat model), for which qhull finds no hull."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    positions = np.concatenate([m.positions for m in model.meshes]).astype(np.float64)
+    try:
+        return positions[ConvexHull(positions).vertices]
+    except (QhullError, ValueError):  # flat, collinear or too few points
+        return np.unique(positions, axis=0)
 
 
 def welded_vertex_normals(model: Model, welded: Weld | None = None) -> list[np.ndarray]:

@@ -258,20 +258,35 @@ class Framing:
         side = np.cross(up, front)
         ring = (np.outer(np.cos(angles), side) + np.outer(np.sin(angles), front)) * circumscribed
         corners = np.concatenate([ring + up * low, ring + up * high]) + self.center
-        clip = (self.projection_matrix() @ self.view_matrix()
-                @ np.c_[corners, np.ones(len(corners))].T).T
-        if np.any(clip[:, 3] <= 1e-9 * self.distance):  # a corner at or behind the camera
+        bounds = self._pixel_bounds(corners, np.eye(4), width, height, pad)
+        if bounds is None:
             return sx, sy, sw, sh
-        ndc = clip[:, :2] / clip[:, 3:]
-        cols = (ndc[:, 0] + 1) / 2 * width
-        rows = (1 - ndc[:, 1]) / 2 * height
-        x0 = max(sx, math.floor(cols.min()) - pad)
-        x1 = min(sx + sw, math.ceil(cols.max()) + pad)
-        y0 = max(sy, math.floor(rows.min()) - pad)
-        y1 = min(sy + sh, math.ceil(rows.max()) + pad)
+        x0, y0 = max(sx, bounds[0]), max(sy, bounds[1])
+        x1, y1 = min(sx + sw, bounds[2]), min(sy + sh, bounds[3])
         if x1 <= x0 or y1 <= y0:  # nothing to draw; keep a valid (empty-ish) rectangle
             return sx, sy, sw, sh
         return x0, y0, x1 - x0, y1 - y0
+
+    def turned_bounds(self, points: np.ndarray, degrees: float, width: int, height: int,
+                      pad: int = 2) -> tuple[int, int, int, int] | None:
+        """Pixel bounds ``(x0, y0, x1, y1)``, rows from the top, of the projection of
+        ``points`` (model space) turned by ``degrees``, with ``pad`` pixels for
+        anti-aliasing; None when a point is at or behind the camera. For the vertices of
+        the model's convex hull they hold the model at that angle: a projected triangle
+        lies within the projection of the hull, whose extremes are at hull vertices."""
+        return self._pixel_bounds(points, self.model_matrix(degrees), width, height, pad)
+
+    def _pixel_bounds(self, points: np.ndarray, model: np.ndarray, width: int, height: int,
+                      pad: int) -> tuple[int, int, int, int] | None:
+        clip = np.c_[points, np.ones(len(points))] @ (
+            self.projection_matrix() @ self.view_matrix() @ model).T
+        if not len(clip) or np.any(clip[:, 3] <= 1e-9 * self.distance):
+            return None
+        ndc = clip[:, :2] / clip[:, 3:]
+        cols = (ndc[:, 0] + 1) / 2 * width
+        rows = (1 - ndc[:, 1]) / 2 * height
+        return (math.floor(cols.min()) - pad, math.floor(rows.min()) - pad,
+                math.ceil(cols.max()) + pad, math.ceil(rows.max()) + pad)
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -14,7 +14,7 @@ import numpy as np
 from . import __version__
 from .atomic import write_text_atomic
 from .errors import RendererError, UsageError
-from .geometry import closed_and_outward, file_normals, weld, welded_vertex_normals
+from .geometry import closed_parts, file_normals, weld, welded_vertex_normals
 from .hashing import file_sha256
 from .model import Model
 from .progress import Progress
@@ -98,7 +98,7 @@ def _frame_renderer(prepared: _Prepared, backend: str) -> Iterator[Any]:
         normals = (welded_vertex_normals(model, welded) if prepared.scene.normals == "computed"
                    else file_normals(model, welded))
         renderer = FrameRenderer(gl, model, prepared.scene, normals,
-                                 cull_back_faces=closed_and_outward(model, welded))
+                                 closed_parts(model, welded))
         try:
             yield renderer
         finally:
@@ -177,7 +177,7 @@ def _sidecar(prepared: _Prepared, renderer: Any, mode: str, clip: Path, codec: s
             "bounds": model.bounds.tolist(),
         },
         "normals": scene.normals,
-        "back_faces_culled": renderer.cull_back_faces,
+        "back_faces_culled": round(renderer.culled_fraction, 6),
         "gl": renderer.gl.describe(),
         "warnings": list(model.warnings) + list(renderer.warnings),
     }

@@ -262,7 +262,7 @@ def _frames_cropped_and_full(model: Model, mode: str, framing_model: Model | Non
             cropped.append(renderer.render(prepared.framing, degrees, mode).copy())
             renderer.crop_to_model = False
             whole.append(renderer.render(prepared.framing, degrees, mode).copy())
-        region = renderer._region(prepared.framing)
+        region = renderer._region(prepared.framing, 0.0)
     return cropped, whole, region
 
 
@@ -298,43 +298,79 @@ def _mesh_model(vertices, faces, name="m.obj") -> Model:
                  [Material("white", np.ones(4, np.float32))])
 
 
-def test_closed_and_outward_recognises_closed_surfaces():
-    from renderer.geometry import closed_and_outward
+def _closed(vertices, faces) -> np.ndarray:
+    from renderer.geometry import closed_parts
+
+    [mask] = closed_parts(_mesh_model(vertices, faces))
+    return mask
+
+
+def test_closed_parts_recognises_closed_outward_surfaces():
+    from renderer.geometry import closed_parts
 
     box = trimesh.creation.box()
-    assert closed_and_outward(_mesh_model(box.vertices, box.faces))
-    assert not closed_and_outward(_mesh_model(box.vertices, box.faces[:, ::-1]))  # inside out
-    assert not closed_and_outward(_mesh_model(box.vertices, box.faces[1:]))  # a hole
-    assert not closed_and_outward(quad_model(None))  # open
+    assert _closed(box.vertices, box.faces).all()
+    assert not _closed(box.vertices, box.faces[:, ::-1]).any()  # inside out
+    assert not _closed(box.vertices, box.faces[1:]).any()  # a hole opens the whole part
+    assert not np.concatenate(closed_parts(quad_model(None))).any()  # open
     # Seams and materials split vertices, but welded by position the sphere stays closed.
-    assert closed_and_outward(split_along_seam(white_sphere(2)))
-    # Two closed parts are fine; one of them inside out is not.
+    assert np.concatenate(closed_parts(split_along_seam(white_sphere(2)))).all()
+    # Each part is judged alone: a closed box keeps its culling next to an inside-out one,
+    # a holed one or an open sheet.
     far = box.vertices + [3.0, 0.0, 0.0]
     both = np.concatenate([box.vertices, far])
-    assert closed_and_outward(_mesh_model(both, np.concatenate([box.faces, box.faces + 8])))
-    assert not closed_and_outward(_mesh_model(both, np.concatenate([box.faces,
-                                                                    box.faces[:, ::-1] + 8])))
+    assert _closed(both, np.concatenate([box.faces, box.faces + 8])).all()
+    for other in (box.faces[:, ::-1] + 8, box.faces[1:] + 8, [[8, 9, 10]]):
+        mask = _closed(both, np.concatenate([box.faces, other]))
+        assert mask[:12].all() and not mask[12:].any()
+    # Two boxes sharing only a corner vertex are two parts, each closed.
+    corner = box.vertices + (box.vertices[0] - box.vertices[7])
+    touching = np.concatenate([box.vertices, corner])
+    assert np.allclose(touching[0], touching[15])
+    assert _closed(touching, np.concatenate([box.faces, box.faces + 8])).all()
     # A sheet of two opposite triangles encloses nothing: its back faces are visible.
     sheet = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
-    assert not closed_and_outward(_mesh_model(sheet, [[0, 1, 2], [0, 2, 1]]))
+    assert not _closed(sheet, [[0, 1, 2], [0, 2, 1]]).any()
+    # A third face on an edge: not a closed surface, whatever the volume.
+    fin = np.concatenate([box.vertices, [[2.0, 2.0, 2.0]]])
+    edge = box.faces[0][:2]
+    assert not _closed(fin, np.concatenate([box.faces, [[edge[0], edge[1], 8]]])).any()
+
+
+def _sphere_and_bowl() -> Model:
+    """A closed sphere (split along a seam) and an open bowl cutting into it, whose inside
+    the camera sees at some angles: only the sphere's back faces may be culled."""
+    sphere = split_along_seam(white_sphere(4))
+    bowl = trimesh.creation.icosphere(subdivisions=3)
+    keep = bowl.triangles_center[:, 2] < 0.2  # the cap cut off: the inside shows
+    vertices = bowl.vertices * 0.5 + [0.0, 0.0, 1.2]
+    meshes = [*sphere.meshes, Mesh(vertices.astype(np.float32),
+                                   bowl.faces[keep].astype(np.uint32), 1)]
+    red = Material("red", np.array([1.0, 0.2, 0.2, 1.0], np.float32))
+    return Model(Path("mixed.obj"), meshes, [*sphere.materials, red])
 
 
 @pytest.mark.parametrize("mode", ["shaded", "albedo"])
-def test_culling_back_faces_of_a_closed_model_changes_no_visible_pixel(mode):
+def test_culling_back_faces_of_closed_parts_changes_no_visible_pixel(mode):
     from renderer.turntable import _frame_renderer, _prepare
 
-    model = split_along_seam(white_sphere(4))
-    prepared = _prepare(model, None, None, None, False, {**SMALL, "width": 320, "height": 180})
-    with _frame_renderer(prepared, "auto") as renderer:
-        assert renderer.cull_back_faces
-        for degrees in (0.0, 130.0):
-            culled = renderer.render(prepared.framing, degrees, mode).copy()
-            renderer.cull_back_faces = False
-            drawn = renderer.render(prepared.framing, degrees, mode).copy()
-            renderer.cull_back_faces = True
-            differ = np.abs(culled.astype(int) - drawn).max(axis=2) > 1
-            # at most a few silhouette samples where a back face won a depth tie
-            assert differ.mean() < 1e-3, differ.sum()
+    sphere = split_along_seam(white_sphere(4))
+    mixed = _sphere_and_bowl()
+    sphere_faces = sum(len(m.faces) for m in sphere.meshes)
+    for model, fraction in ((sphere, 1.0),
+                            (mixed, sphere_faces / (sphere_faces + len(mixed.meshes[-1].faces)))):
+        prepared = _prepare(model, None, None, None, False,
+                            {**SMALL, "width": 320, "height": 180})
+        with _frame_renderer(prepared, "auto") as renderer:
+            assert renderer.culled_fraction == pytest.approx(fraction)
+            for degrees in (0.0, 130.0, 200.0):
+                culled = renderer.render(prepared.framing, degrees, mode).copy()
+                renderer.cull_back_faces = False
+                drawn = renderer.render(prepared.framing, degrees, mode).copy()
+                renderer.cull_back_faces = True
+                differ = np.abs(culled.astype(int) - drawn).max(axis=2) > 1
+                # at most a few silhouette samples where a back face won a depth tie
+                assert differ.mean() < 1e-3, differ.sum()
     with _frame_renderer(_prepare(quad_model(None), None, None, None, False, SMALL),
                          "auto") as renderer:
-        assert not renderer.cull_back_faces
+        assert renderer.culled_fraction == 0.0

@@ -67,7 +67,7 @@ def test_clip_has_exact_frame_count_size_and_sidecar(cube, tmp_path, capsys):
     assert sidecar["frames"] == 5 and sidecar["mode"] == "shaded"
     assert np.linalg.norm(sidecar["light"]["direction_camera"]) == pytest.approx(1.0)
     assert sidecar["gl"]["renderer"] and sidecar["gl"]["version"]
-    assert sidecar["back_faces_culled"] is True  # the cube is closed
+    assert sidecar["back_faces_culled"] == 1.0  # the cube is closed: every face
     import hashlib
 
     assert sidecar["model"]["sha256"] == hashlib.sha256(cube.read_bytes()).hexdigest()

@@ -175,3 +175,29 @@ def test_swept_region_holds_every_turned_point(up):
         assert row.min() >= y and row.max() <= y + h
     # a flat model needs far fewer rows than its bounding sphere
     assert h < 0.7 * framing.screen_region(radius, 320, 180, pad=0)[3]
+
+
+@pytest.mark.parametrize("up", ["y", "z"])
+def test_turned_bounds_of_the_hull_hold_the_model_at_each_angle(up):
+    from scipy.spatial import ConvexHull
+
+    scene = load_scene(None, width=320, height=180, up=up)
+    rng = np.random.default_rng(2)
+    pts = rng.normal(size=(3000, 3)) * [1.5, 0.3, 0.5] + [0.2, -0.1, 0.3]
+    framing = fit_framing(np.array([pts.min(0), pts.max(0)]), scene)
+    hull = pts[ConvexHull(pts).vertices]
+    assert len(hull) < len(pts) / 10
+    view, proj = framing.view_matrix(), framing.projection_matrix()
+    for degrees in np.linspace(0, 360, 25):
+        x0, y0, x1, y1 = framing.turned_bounds(hull, float(degrees), 320, 180, pad=0)
+        turned = (framing.model_matrix(float(degrees)) @ np.c_[pts, np.ones(len(pts))].T).T
+        clip = (proj @ view @ turned.T).T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        col = (ndc[:, 0] + 1) / 2 * 320
+        row = (1 - ndc[:, 1]) / 2 * 180  # rows from the top
+        assert col.min() >= x0 and col.max() <= x1 and row.min() >= y0 and row.max() <= y1
+        # tight: the hull's extremes are the points' extremes
+        assert col.min() < x0 + 1 and col.max() > x1 - 1
+        assert row.min() < y0 + 1 and row.max() > y1 - 1
+    # a point at the camera has no projection
+    assert framing.turned_bounds(np.array([framing.eye]), 0.0, 320, 180) is None

@@ -15,17 +15,22 @@ differ.
 Rows come back top-first because the projection flips y (with the front-face winding flipped
 to match), so no copy is spent reversing rows.
 
-Only the part of the frame the model can reach is cleared, resolved and read back: the
-projection of the sphere about the rotation centre and of the cylinder about the turntable
-axis that hold every vertex, which the turn leaves in place (``Framing.swept_region``; 5-30 %
-of a 16:9 frame for the shared models with the default framing). The rest is background
-by construction and is filled in directly. Clearing, resolving and reading a 1920x1080 4x
-MSAA frame costs ~17 ms on llvmpipe whatever is drawn.
+Only the part of the frame the model covers is cleared, resolved and read back: the
+bounding rectangle of its convex hull projected at this angle (``Framing.turned_bounds``),
+within that of the sphere about the rotation centre and of the cylinder about the
+turntable axis that hold every vertex, which the turn leaves in place
+(``Framing.swept_region``; 5-30 % of a 16:9 frame for the shared models with the default
+framing). The rest is background by construction and is filled in directly. The region is
+only a scissor box on the full frame's coordinates, so no pixel depends on it. Clearing,
+resolving and reading a 1920x1080 4x MSAA frame costs ~17 ms on llvmpipe whatever is drawn;
+a scissored clear is drawn as a quad, so it costs in proportion to the region.
 
-Back faces are culled when the model is closed and outward-oriented
-(``geometry.closed_and_outward``): then none can be the nearest surface, and skipping them
-halves the triangles llvmpipe sets up and shades (2x the frame rate on a closed 500k-face
-mesh). Without culling a back face adjacent to a silhouette can win a depth tie for a few
+Back faces are culled on the parts of the model that are closed and outward-oriented
+(``geometry.closed_parts``): none of theirs can be the nearest surface, and skipping them
+halves the triangles llvmpipe sets up and shades there (2x the frame rate on a closed
+500k-face mesh, 1.6x on the milk truck, 98 % of whose faces lie on closed parts). Each
+batch's faces are ordered closed parts first, so culling costs one extra draw call, not a
+batch. Without culling a back face adjacent to a silhouette can win a depth tie for a few
 edge samples; with it those samples show the front face, as they should.
 """
 
@@ -37,6 +42,7 @@ import moderngl
 import numpy as np
 from PIL import Image
 
+from ..geometry import hull_points
 from ..model import Model, Texture
 from ..resources import shader_source
 from ..scene import Framing, Scene, up_vector
@@ -66,6 +72,9 @@ class TextureRecord:
 class _Batch:
     vbo: moderngl.Buffer
     ibo: moderngl.Buffer
+    closed_faces: int
+    """The first ``closed_faces`` faces in ``ibo`` lie on closed parts: theirs are culled."""
+    faces: int
     material: int
     textured: bool
     colored: bool
@@ -83,7 +92,7 @@ class FrameRenderer:
     """Draws one model with one scene; reuse it for every frame of a clip."""
 
     def __init__(self, gl: GLContext, model: Model, scene: Scene,
-                 normals: list[np.ndarray], *, cull_back_faces: bool) -> None:
+                 normals: list[np.ndarray], closed_faces: list[np.ndarray]) -> None:
         self.gl = gl
         self.ctx = gl.ctx
         self.scene = scene
@@ -93,13 +102,16 @@ class FrameRenderer:
         self.textures: list[TextureRecord] = []
         self._programs: dict[tuple[bool, bool, bool, bool], moderngl.Program] = {}
         self._gpu_textures = self._upload_textures()
-        self._batches = [self._upload_mesh(i, n) for i, n in enumerate(normals)]
+        self._batches = [self._upload_mesh(i, n, c)
+                         for i, (n, c) in enumerate(zip(normals, closed_faces, strict=True))]
         self._make_framebuffers()
         self.crop_to_model = True  # False draws the whole frame (tests compare both)
         # Two-sided lighting needs back faces only where they can be seen: the caller says
-        # whether the model is closed (geometry.closed_and_outward).
-        self.cull_back_faces = cull_back_faces
+        # which faces lie on closed parts (geometry.closed_parts). False draws every back
+        # face (tests compare both).
+        self.cull_back_faces = True
         self._regions: dict[bytes, tuple[int, int, int, int]] = {}
+        self._hull = hull_points(model) if model.meshes else np.zeros((0, 3))
         self._region_pixels = np.empty(0, np.uint8)
 
     # --- upload ---------------------------------------------------------------------------
@@ -136,7 +148,13 @@ class FrameRenderer:
         gpu.anisotropy = float(self.scene.anisotropy)
         return gpu
 
-    def _upload_mesh(self, index: int, normals: np.ndarray) -> _Batch:
+    @property
+    def culled_fraction(self) -> float:
+        """The fraction of the model's faces whose back faces are culled."""
+        total = sum(batch.faces for batch in self._batches)
+        return sum(batch.closed_faces for batch in self._batches) / total if total else 0.0
+
+    def _upload_mesh(self, index: int, normals: np.ndarray, closed: np.ndarray) -> _Batch:
         mesh = self.model.meshes[index]
         n = len(mesh.positions)
         vertex = np.zeros(n, dtype=[("p", "f4", 3), ("n", "f4", 3), ("uv", "f4", 2),
@@ -156,7 +174,11 @@ class FrameRenderer:
                     and bool(np.any(material.specular > 0)))
         return _Batch(
             vbo=self.ctx.buffer(vertex),
-            ibo=self.ctx.buffer(np.ascontiguousarray(mesh.faces, dtype=np.uint32)),
+            # A stable order keeps the file's face order within each range: it decides
+            # depth ties between coincident faces.
+            ibo=self.ctx.buffer(np.ascontiguousarray(
+                mesh.faces[np.argsort(~closed, kind="stable")], dtype=np.uint32)),
+            closed_faces=int(closed.sum()), faces=len(mesh.faces),
             material=mesh.material,
             textured=material.texture is not None and id(material.texture) in self._gpu_textures
             and mesh.uvs is not None,
@@ -220,8 +242,8 @@ class FrameRenderer:
         self._background = np.empty((self.height, self.width, 3), np.uint8)
         self._background[:] = np.array(self.scene.background, np.uint8)
 
-    def _region(self, framing: Framing) -> tuple[int, int, int, int]:
-        """The model's screen region for this camera, computed once per camera."""
+    def _swept_region(self, framing: Framing) -> tuple[int, int, int, int]:
+        """Where the model can appear at any angle for this camera, computed once per camera."""
         key = np.concatenate([framing.center, framing.eye, [framing.fov_y, framing.aspect]])
         cache_key = key.tobytes() + framing.up.encode()
         if cache_key not in self._regions:
@@ -236,6 +258,19 @@ class FrameRenderer:
                 float(np.linalg.norm(offsets, axis=1).max()), float(axial.max()),
                 float(along.min()), float(along.max()), self.width, self.height)
         return self._regions[cache_key]
+
+    def _region(self, framing: Framing, degrees: float) -> tuple[int, int, int, int]:
+        """The model's screen region at this angle: the projection of its convex hull, within
+        the region it can reach at any angle (which bounds a hull reaching the camera)."""
+        x, y, w, h = self._swept_region(framing)
+        bounds = framing.turned_bounds(self._hull, degrees, self.width, self.height)
+        if bounds is None:
+            return x, y, w, h
+        x0, y0 = max(x, bounds[0]), max(y, bounds[1])
+        x1, y1 = min(x + w, bounds[2]), min(y + h, bounds[3])
+        if x1 <= x0 or y1 <= y0:  # out of sight at this angle: keep a valid rectangle
+            return x, y, w, h
+        return x0, y0, x1 - x0, y1 - y0
 
     # --- drawing --------------------------------------------------------------------------
 
@@ -257,14 +292,10 @@ class FrameRenderer:
         }
 
         full = (0, 0, self.width, self.height)
-        region = self._region(framing) if self.crop_to_model else full
+        region = self._region(framing, degrees) if self.crop_to_model else full
         self._draw_fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
-        if self.cull_back_faces:
-            ctx.enable(moderngl.CULL_FACE)
-            ctx.cull_face = "back"
-        else:
-            ctx.disable(moderngl.CULL_FACE)
+        ctx.cull_face = "back"
         # The y flip mirrors the image, so counter-clockwise triangles now appear clockwise.
         ctx.front_face = "cw"
         self._draw_fbo.clear(*self._clear, 1.0, depth=1.0, viewport=region)
@@ -282,7 +313,15 @@ class FrameRenderer:
             if batch.textured:
                 program["u_uv_transform"].write(material.uv_transform.T.astype("f4").tobytes())
                 self._gpu_textures[id(material.texture)].use(0)
-            vao.render(moderngl.TRIANGLES)
+            culled = batch.closed_faces if self.cull_back_faces else 0
+            if culled:
+                ctx.enable(moderngl.CULL_FACE)
+                vao.render(moderngl.TRIANGLES, vertices=3 * culled)
+            if culled < batch.faces:
+                ctx.disable(moderngl.CULL_FACE)
+                vao.render(moderngl.TRIANGLES, vertices=3 * (batch.faces - culled),
+                           first=3 * culled)
+        ctx.disable(moderngl.CULL_FACE)
         ctx.front_face = "ccw"
         if self._read_fbo is not self._draw_fbo:
             ctx.scissor = region  # a blit honours the scissor box: resolve only the region
@@ -294,17 +333,19 @@ class FrameRenderer:
             self._read_fbo.read_into(out, components=3, alignment=1)
             return out
         x, y, w, h = region
-        if self._region_pixels.shape != (h, w, 3):
-            self._region_pixels = np.empty((h, w, 3), np.uint8)
-        self._read_fbo.read_into(self._region_pixels, viewport=region, components=3,
-                                 alignment=1)
+        if self._region_pixels.size < h * w * 3:
+            # Sized for the region at any angle, so a clip allocates it once.
+            _, _, sw, sh = self._swept_region(framing)
+            self._region_pixels = np.empty(sw * sh * 3, np.uint8)
+        pixels = self._region_pixels[:h * w * 3].reshape(h, w, 3)
+        self._read_fbo.read_into(pixels, viewport=region, components=3, alignment=1)
         # Framebuffer row y is image row y from the top: the projection flips y.
         bg = self._background
         out[:y] = bg[:y]
         out[y + h:] = bg[y + h:]
         out[y:y + h, :x] = bg[y:y + h, :x]
         out[y:y + h, x + w:] = bg[y:y + h, x + w:]
-        out[y:y + h, x:x + w] = self._region_pixels
+        out[y:y + h, x:x + w] = pixels
         return out
 
     def release(self) -> None:
