@@ -69,11 +69,12 @@ def log(message: str) -> None:
 # =========================================================================== bare moderngl
 
 # Two bare loops. "same" does the draw ours does, written out plainly: sRGB textures
-# (GL_SRGB8_ALPHA8), the camera-fixed spot light with its soft cone, two-sided Lambert +
-# ambient, Blinn-Phong where Ks > 0 and Ns >= 1, sRGB encoding with pow(). The bench checks
-# that it produces our pixels. "minimal" is the least one could draw: RGBA8 textures sampled
-# as if linear, a directional light, no encoding; its ratio is the price of correct colour
-# and of the spot light, not of our code.
+# (GL_SRGB8_ALPHA8) wrapped as the material says (moderngl has no mirrored repeat, so the
+# shader folds such coordinates), the camera-fixed spot light with its soft cone, two-sided
+# Lambert + ambient, Blinn-Phong where Ks > 0 and Ns >= 1, sRGB encoding with pow(). The
+# bench checks that it produces our pixels. "minimal" is the least one could draw: RGBA8
+# textures sampled as if linear, a directional light, no encoding; its ratio is the price of
+# correct colour and of the spot light, not of our code.
 _BARE_VERTEX = """
 #version 330
 uniform mat4 u_mvp;
@@ -97,6 +98,7 @@ _BARE_FRAGMENT_SAME = """
 #version 330
 uniform sampler2D u_texture;
 uniform bool u_has_texture;
+uniform vec2 u_mirror;
 uniform vec4 u_base_color;
 uniform bool u_shaded;
 uniform vec3 u_light_position;
@@ -113,7 +115,12 @@ out vec4 frag_color;
 void main() {
     vec3 c = u_base_color.rgb;
     if (u_has_texture) {
-        c *= texture(u_texture, v_uv).rgb;
+        if (u_mirror == vec2(0.0)) {
+            c *= texture(u_texture, v_uv).rgb;
+        } else {
+            vec2 uv = mix(v_uv, 1.0 - abs(mod(v_uv, 2.0) - 1.0), u_mirror);
+            c *= textureGrad(u_texture, uv, dFdx(v_uv), dFdy(v_uv)).rgb;
+        }
     }
     if (u_shaded) {
         vec3 n = normalize(v_normal) * (gl_FrontFacing ? 1.0 : -1.0);
@@ -185,6 +192,9 @@ class BareLoop:
                                   else None)
                 gpu.build_mipmaps()
                 gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+                if variant == "same":  # clamp, and mirror (folded in the shader), clamp
+                    gpu.repeat_x = material.wrap[0] == "repeat"
+                    gpu.repeat_y = material.wrap[1] == "repeat"
                 self.textures[id(material.texture)] = gpu
         self.batches = []
         for mesh, normal in zip(model.meshes, normals, strict=True):
@@ -234,6 +244,7 @@ class BareLoop:
         for vao, material, specular, texture in self.batches:
             program["u_base_color"].value = tuple(float(c) for c in material.base_color)
             program["u_has_texture"].value = texture is not None
+            self._set("u_mirror", tuple(float(w == "mirror") for w in material.wrap))
             self._set("u_has_specular", specular)
             if specular:
                 self._set("u_specular", tuple(float(c) for c in material.specular))

@@ -34,6 +34,10 @@ class Texture:
         return int(self.image.shape[1]), int(self.image.shape[0])
 
 
+WRAP_MODES = ("repeat", "clamp", "mirror")
+"""Texture wrap modes: GL_REPEAT, GL_CLAMP_TO_EDGE and GL_MIRRORED_REPEAT."""
+
+
 @dataclass
 class Material:
     name: str
@@ -42,6 +46,9 @@ class Material:
     texture: Texture | None = None
     uv_transform: np.ndarray = field(default_factory=lambda: np.eye(3, dtype=np.float32))
     """3x3 matrix applied to (u, v, 1) in this module's UV convention before sampling."""
+    wrap: tuple[str, str] = ("repeat", "repeat")
+    """How the texture continues beyond [0, 1] along u and v (after ``uv_transform``):
+    one of WRAP_MODES, as glTF's sampler wrapS/wrapT or MTL's ``-clamp on``."""
     specular: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
     """Linear Ks; Blinn-Phong highlights are drawn only where it is non-zero."""
     shininess: float = 0.0

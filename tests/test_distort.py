@@ -632,3 +632,24 @@ def test_simplify_keeps_a_point_two_materials_share_inside_one_of_them():
     kept = set(map(tuple, out.meshes[0].positions.tolist()))
     assert tuple(fan_pts[0].tolist()) in kept
     assert tuple(fan_pts[0].tolist()) in set(map(tuple, out.meshes[1].positions.tolist()))
+
+
+def test_texture_wrap_modes_survive_writing(tmp_path):
+    from renderer.distort.write import write_glb
+    from renderer.errors import RendererError
+
+    model = sphere_model(16, 8, materials=2)
+    model.materials[0].wrap = ("clamp", "mirror")
+    write_glb(model, tmp_path / "s.glb")
+    back = load(tmp_path / "s.glb")
+    assert [m.wrap for m in back.materials] == [("clamp", "mirror"), ("repeat", "repeat")]
+    # MTL says only repeat and "-clamp on"
+    (tmp_path / "obj").mkdir()
+    with pytest.raises(RendererError, match="clamp/mirror, which MTL cannot say"):
+        write_obj(model, tmp_path / "obj", "s")
+    assert not any((tmp_path / "obj").iterdir())  # refused before writing anything
+    model.materials[0].wrap = ("clamp", "clamp")
+    write_obj(model, tmp_path / "obj", "s")
+    assert "map_Kd -clamp on " in (tmp_path / "obj" / "s.mtl").read_text()
+    back = load(tmp_path / "obj" / "s.obj")
+    assert [m.wrap for m in back.materials] == [("clamp", "clamp"), ("repeat", "repeat")]

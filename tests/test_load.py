@@ -112,8 +112,39 @@ def test_obj_map_options_become_uv_transform(tmp_path: Path) -> None:
     bl, br, tr, tl = (sample(mat.texture.image, uv, mat.uv_transform)
                       for uv in corner_uvs(mesh, QUAD_CORNERS))
     assert bl == br == BOTTOM_RIGHT and tl == tr == BOTTOM_RIGHT
+    assert mat.wrap == ("clamp", "clamp")  # -clamp on
     info = inspect_model(obj)
     assert any("-bm" in n and "-imfchan" in n for n in info["notes"])
+    assert not any("-clamp" in n for n in info["notes"])
+    assert info["materials"][0]["wrap"] == ["clamp", "clamp"]
+    assert load_model(write_quad_obj(tmp_path, "map_Kd -clamp off tex.png")).materials[
+        0].wrap == ("repeat", "repeat")
+    odd = load_model(write_quad_obj(tmp_path, "map_Kd -clamp maybe tex.png"))
+    assert odd.materials[0].wrap == ("repeat", "repeat")
+    assert any("-clamp maybe is neither on nor off" in w for w in odd.warnings)
+
+
+def test_gltf_sampler_wrap_modes(tmp_path: Path) -> None:
+    write_png(tmp_path / "t.png", QUAD_IMAGE)
+    doc = quad_gltf(texture_uri="t.png")
+    (tmp_path / "plain.gltf").write_text(json.dumps(doc))
+    assert load_model(tmp_path / "plain.gltf").materials[0].wrap == ("repeat", "repeat")
+    doc["samplers"] = [{"wrapS": 33071, "wrapT": 33648}]
+    doc["textures"][0]["sampler"] = 0
+    (tmp_path / "wrapped.gltf").write_text(json.dumps(doc))
+    assert load_model(tmp_path / "wrapped.gltf").materials[0].wrap == ("clamp", "mirror")
+    assert inspect_model(tmp_path / "wrapped.gltf")["materials"][0]["wrap"] == ["clamp",
+                                                                                "mirror"]
+    doc["samplers"] = [{"wrapT": 12345}]  # wrapS absent: REPEAT
+    (tmp_path / "odd.gltf").write_text(json.dumps(doc))
+    odd = load_model(tmp_path / "odd.gltf")
+    assert odd.materials[0].wrap == ("repeat", "repeat")
+    assert any("wrapT 12345 is not a glTF wrap mode" in w for w in odd.warnings)
+    doc["textures"][0]["sampler"] = 3
+    (tmp_path / "bad.gltf").write_text(json.dumps(doc))
+    with pytest.raises(RendererError, match="sampler 3 does not exist") as exc:
+        load_model(tmp_path / "bad.gltf")
+    _one_line(exc, "bad.gltf")
 
 
 def test_obj_many_mtl_features(tmp_path: Path) -> None:

@@ -89,6 +89,34 @@ def test_texture_orientation_four_colours():
     assert got == [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 255)]
 
 
+@pytest.mark.parametrize(("axis", "mode", "expected"), [
+    # at -0.75, -0.25, 0.25, 0.75, 1.25, 1.75 along u on a red | blue texture, and along v
+    # on red over blue (v = 0 is the bottom of the image)
+    (0, "repeat", "RBRBRB"), (0, "clamp", "RRRBBB"), (0, "mirror", "BRRBBR"),
+    (1, "repeat", "BRBRBR"), (1, "clamp", "BBBRRR"), (1, "mirror", "RBBRRB"),
+])
+def test_texture_wrap_modes_beyond_the_unit_square(axis, mode, expected):
+    halves = np.array([[255, 0, 0], [0, 0, 255]], np.uint8)
+    image = halves[None, :] if axis == 0 else halves[:, None]
+    model = quad_model(rgba(np.repeat(np.repeat(image, 8, axis=0), 8, axis=1)))
+    mesh = model.meshes[0]
+    uvs = mesh.uvs.copy()
+    uvs[:, axis] = uvs[:, axis] * 3.0 - 1.0  # from -1 to 2 across the quad
+    wrap = ("repeat", mode) if axis else (mode, "repeat")
+    model = Model(model.source, [Mesh(mesh.positions, mesh.faces, 0, uvs)],
+                  [Material("m", np.ones(4, np.float32), model.materials[0].texture,
+                            wrap=wrap)])
+    scene = load_scene(**{**SMALL, **dict(width=240, height=240)})
+    frame = first_frame(model, width=240, height=240)
+    at = np.array([-0.75, -0.25, 0.25, 0.75, 1.25, 1.75])
+    spots = np.zeros((6, 3))
+    spots[:, axis] = (at + 1) / 3 - 0.5
+    pixels = np.round(project(model, spots, scene)).astype(int)
+    colours = {(255, 0, 0): "R", (0, 0, 255): "B"}
+    assert "".join(colours.get(tuple(int(c) for c in frame[r, col]), "?")
+                   for col, r in pixels) == expected
+
+
 def test_kd_only_material_renders_its_kd_in_albedo():
     model = quad_model(None, kd=(0.5, 0.25, 0.0))
     frame = first_frame(model)

@@ -2,7 +2,8 @@
 
 Both writers bake ``Material.uv_transform`` into the UVs, keep every material (also ones no
 triangle uses) and write each mesh as its own ``usemtl`` group / glTF primitive, so a loader
-gets the same meshes, materials and textures back.
+gets the same meshes, materials and textures back, wrap modes included (MTL can say only
+"repeat" and "-clamp on", glTF samplers say all three).
 """
 
 from __future__ import annotations
@@ -17,9 +18,14 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ..errors import RendererError
+from ..load.gltf import SAMPLER_WRAP
 from ..model import Material, Mesh, Model, Texture
 from ._geometry import weld
 from .texture import EncodedTexture
+
+_GLTF_WRAP = {mode: enum for enum, mode in SAMPLER_WRAP.items()}
+_MTL_WRAPS = (("repeat", "repeat"), ("clamp", "clamp"))  # no option, "-clamp on"
 
 
 def _baked_uvs(mesh: Mesh, material: Material | None) -> np.ndarray | None:
@@ -87,6 +93,11 @@ def write_obj(model: Model, folder: Path, stem: str, *, pristine: set[int] = fro
     Returns the file names written and, per texture (by id), its file name.
     """
     folder = Path(folder)
+    for material in model.materials:
+        if material.texture is not None and material.wrap not in _MTL_WRAPS:
+            raise RendererError(
+                f"{folder / (stem + '.mtl')}: material {material.name!r} wraps its texture "
+                f"{'/'.join(material.wrap)}, which MTL cannot say; write a GLB")
     files: list[str] = []
     taken: set[str] = {f"{stem}.obj".lower(), f"{stem}.mtl".lower()}
     texture_files: dict[int, str] = {}
@@ -118,7 +129,8 @@ def write_obj(model: Model, folder: Path, stem: str, *, pristine: set[int] = fro
         mtl.append(f"Ns {float(material.shininess):.9g}")
         mtl.append("illum 2" if ks.any() else "illum 1")
         if material.texture is not None:
-            mtl.append(f"map_Kd {texture_files[id(material.texture)]}")
+            clamp = "-clamp on " if material.wrap == ("clamp", "clamp") else ""
+            mtl.append(f"map_Kd {clamp}{texture_files[id(material.texture)]}")
         mtl.append("")
     (folder / f"{stem}.mtl").write_text("\n".join(mtl), encoding="utf-8")
 
@@ -212,26 +224,42 @@ def write_glb(model: Model, path: Path, *, pristine: set[int] = frozenset(),
         accessors.append(acc)
         return len(accessors) - 1
 
-    images, textures, texture_index = [], [], {}
+    images: list[dict] = []
+    image_index: dict[int, int] = {}
+    samplers: list[dict] = []
+    sampler_index: dict[tuple[str, str], int] = {}
+    textures: list[dict] = []
+    texture_index: dict[tuple[int, tuple[str, str]], int] = {}
     texture_names: dict[int, str] = {}
     for material in model.materials:
         tex = material.texture
-        if tex is None or id(tex) in texture_index:
+        if tex is None:
             continue
-        payload, _, mime = _texture_payload(tex, pristine)
-        data = payload.read_bytes() if isinstance(payload, Path) else payload
-        images.append({"bufferView": add_view(data), "mimeType": mime,
-                       "name": _texture_stem(tex)})
-        textures.append({"source": len(images) - 1, "sampler": 0})
-        texture_index[id(tex)] = len(textures) - 1
-        texture_names[id(tex)] = f"{path.name}#image{len(images) - 1}"
+        if id(tex) not in image_index:
+            payload, _, mime = _texture_payload(tex, pristine)
+            data = payload.read_bytes() if isinstance(payload, Path) else payload
+            images.append({"bufferView": add_view(data), "mimeType": mime,
+                           "name": _texture_stem(tex)})
+            image_index[id(tex)] = len(images) - 1
+            texture_names[id(tex)] = f"{path.name}#image{len(images) - 1}"
+        if material.wrap not in sampler_index:
+            samplers.append({"magFilter": 9729, "minFilter": 9987,
+                             "wrapS": _GLTF_WRAP[material.wrap[0]],
+                             "wrapT": _GLTF_WRAP[material.wrap[1]]})
+            sampler_index[material.wrap] = len(samplers) - 1
+        key = (id(tex), material.wrap)
+        if key not in texture_index:
+            textures.append({"source": image_index[id(tex)],
+                             "sampler": sampler_index[material.wrap]})
+            texture_index[key] = len(textures) - 1
 
     materials = []
     for material in model.materials:
         color = [float(x) for x in np.asarray(material.base_color, np.float64)]
         pbr: dict = {"baseColorFactor": color, "metallicFactor": 0.0, "roughnessFactor": 1.0}
         if material.texture is not None:
-            pbr["baseColorTexture"] = {"index": texture_index[id(material.texture)]}
+            pbr["baseColorTexture"] = {"index": texture_index[id(material.texture),
+                                                              material.wrap]}
         entry: dict = {"name": material.name, "pbrMetallicRoughness": pbr}
         if color[3] < 1.0:
             entry["alphaMode"] = "BLEND"
@@ -278,8 +306,7 @@ def write_glb(model: Model, path: Path, *, pristine: set[int] = frozenset(),
     if images:
         gltf["images"] = images
         gltf["textures"] = textures
-        gltf["samplers"] = [{"magFilter": 9729, "minFilter": 9987,
-                             "wrapS": 10497, "wrapT": 10497}]
+        gltf["samplers"] = samplers
     while len(blob) % 4:
         blob.append(0)
     text = json.dumps(gltf, separators=(",", ":")).encode("utf-8")

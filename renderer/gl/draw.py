@@ -77,6 +77,9 @@ class _Batch:
     faces: int
     material: int
     textured: bool
+    mirrored: tuple[bool, bool]
+    """Axes whose texture wrap is GL_MIRRORED_REPEAT, which moderngl's samplers cannot set:
+    the fragment shader folds those coordinates and the sampler clamps."""
     colored: bool
     specular: bool
     vaos: dict[bool, moderngl.VertexArray]
@@ -100,7 +103,8 @@ class FrameRenderer:
         self.width, self.height = scene.width, scene.height
         self.warnings: list[str] = []
         self.textures: list[TextureRecord] = []
-        self._programs: dict[tuple[bool, bool, bool, bool], moderngl.Program] = {}
+        self._programs: dict[tuple[bool, ...], moderngl.Program] = {}
+        self._samplers: dict[tuple[str, str], moderngl.Sampler] = {}
         self._gpu_textures = self._upload_textures()
         self._batches = [self._upload_mesh(i, n, c)
                          for i, (n, c) in enumerate(zip(normals, closed_faces, strict=True))]
@@ -143,10 +147,18 @@ class FrameRenderer:
         gpu = self.ctx.texture((data.shape[1], data.shape[0]), 4, data,
                                internal_format=_GL_SRGB8_ALPHA8)
         gpu.build_mipmaps()
-        gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-        gpu.repeat_x = gpu.repeat_y = True
-        gpu.anisotropy = float(self.scene.anisotropy)
         return gpu
+
+    def _sampler(self, wrap: tuple[str, str]) -> moderngl.Sampler:
+        """Filtering and wrapping of a material's texture: a texture shared by materials
+        that wrap differently is sampled through a sampler object per wrap mode."""
+        if wrap not in self._samplers:
+            sampler = self.ctx.sampler(repeat_x=wrap[0] == "repeat",
+                                       repeat_y=wrap[1] == "repeat")
+            sampler.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            sampler.anisotropy = float(self.scene.anisotropy)
+            self._samplers[wrap] = sampler
+        return self._samplers[wrap]
 
     @property
     def culled_fraction(self) -> float:
@@ -172,6 +184,8 @@ class FrameRenderer:
         # a material is treated as matte, as Blender's importer does.
         specular = (bool(self.scene.light.specular) and material.shininess >= 1
                     and bool(np.any(material.specular > 0)))
+        textured = (material.texture is not None and id(material.texture) in self._gpu_textures
+                    and mesh.uvs is not None)
         return _Batch(
             vbo=self.ctx.buffer(vertex),
             # A stable order keeps the file's face order within each range: it decides
@@ -179,16 +193,16 @@ class FrameRenderer:
             ibo=self.ctx.buffer(np.ascontiguousarray(
                 mesh.faces[np.argsort(~closed, kind="stable")], dtype=np.uint32)),
             closed_faces=int(closed.sum()), faces=len(mesh.faces),
-            material=mesh.material,
-            textured=material.texture is not None and id(material.texture) in self._gpu_textures
-            and mesh.uvs is not None,
+            material=mesh.material, textured=textured,
+            mirrored=(textured and material.wrap[0] == "mirror",
+                      textured and material.wrap[1] == "mirror"),
             colored=mesh.colors is not None, specular=specular, vaos={})
 
-    def _program(self, shaded: bool, textured: bool, colored: bool,
-                 specular: bool) -> moderngl.Program:
-        key = (shaded, textured, colored, specular and shaded)
+    def _program(self, shaded: bool, textured: bool, colored: bool, specular: bool,
+                  mirror: bool) -> moderngl.Program:
+        key = (shaded, textured, colored, specular and shaded, mirror and textured)
         if key not in self._programs:
-            names = ("SHADED", "TEXTURED", "VERTEX_COLORS", "SPECULAR")
+            names = ("SHADED", "TEXTURED", "VERTEX_COLORS", "SPECULAR", "MIRROR")
             defines = "".join(f"#define {n}\n" for n, on in zip(names, key, strict=True) if on)
 
             def source(name: str) -> str:
@@ -208,7 +222,8 @@ class FrameRenderer:
 
     def _vertex_array(self, batch: _Batch, shaded: bool) -> moderngl.VertexArray:
         if shaded not in batch.vaos:
-            program = self._program(shaded, batch.textured, batch.colored, batch.specular)
+            program = self._program(shaded, batch.textured, batch.colored, batch.specular,
+                                    any(batch.mirrored))
             # Fields the program does not read are skipped as padding.
             fmt, names = [], []
             for name, field_format, size in _LAYOUT:
@@ -313,6 +328,9 @@ class FrameRenderer:
             if batch.textured:
                 program["u_uv_transform"].write(material.uv_transform.T.astype("f4").tobytes())
                 self._gpu_textures[id(material.texture)].use(0)
+                self._sampler(material.wrap).use(0)
+                if any(batch.mirrored):
+                    program["u_mirror"].value = tuple(float(m) for m in batch.mirrored)
             culled = batch.closed_faces if self.cull_back_faces else 0
             if culled:
                 ctx.enable(moderngl.CULL_FACE)
@@ -356,6 +374,8 @@ class FrameRenderer:
             batch.ibo.release()
         for texture in self._gpu_textures.values():
             texture.release()
+        for sampler in self._samplers.values():
+            sampler.release()
         if self._read_fbo is not self._draw_fbo:
             self._read_fbo.release()
         self._draw_fbo.release()

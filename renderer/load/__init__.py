@@ -149,6 +149,8 @@ def inspect_model(
             "specular": [round(float(x), 6) for x in mat.specular],
             "shininess": float(mat.shininess),
         }
+        if mat.texture is not None and mat.wrap != ("repeat", "repeat"):
+            entry["wrap"] = list(mat.wrap)
         if not np.allclose(mat.uv_transform, np.eye(3)):
             entry["uv_transform"] = np.round(mat.uv_transform, 6).tolist()
         for key in ("texcoord", "mtl_file", "texture_options"):

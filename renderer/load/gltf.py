@@ -408,6 +408,27 @@ def load_gltf(
                    else "gltf", "materials": infos, "notes": notes}
 
 
+# glTF 2.0 sampler.wrapS / wrapT values (GL enums); REPEAT when absent.
+SAMPLER_WRAP = {10497: "repeat", 33071: "clamp", 33648: "mirror"}
+
+
+def _sampler_wrap(rd: _Reader, sampler: Any, warnings: list[str]) -> tuple[str, str]:
+    if sampler is None:
+        return "repeat", "repeat"
+    try:
+        entry = rd.doc["samplers"][int(sampler)]
+    except (KeyError, IndexError, TypeError, ValueError):
+        raise RendererError(f"{rd.path}: sampler {sampler} does not exist") from None
+    modes = []
+    for key in ("wrapS", "wrapT"):
+        value = entry.get(key, 10497)
+        if value not in SAMPLER_WRAP:
+            warnings.append(f"{rd.path}: sampler {sampler} {key} {value} is not a glTF wrap "
+                            "mode; using REPEAT")
+        modes.append(SAMPLER_WRAP.get(value, "repeat"))
+    return modes[0], modes[1]
+
+
 def _attach_texture(
     rd: _Reader,
     mat: Material,
@@ -424,6 +445,7 @@ def _attach_texture(
         t = rd.doc["textures"][tex_index]
     except (KeyError, IndexError):
         raise RendererError(f"{path}: texture {tex_index} does not exist") from None
+    mat.wrap = _sampler_wrap(rd, t.get("sampler"), warnings)
     src = t.get("source")
     webp = t.get("extensions", {}).get("EXT_texture_webp", {}).get("source")
     if webp is not None:

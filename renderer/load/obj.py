@@ -401,7 +401,15 @@ def _material(
         notes.append(fallback)
     inf.texture_file = str(tex_path)
     inf.texture_options = dict(ref.options)
-    ignored = sorted(set(ref.options) - {"-o", "-s"})
+    ignored = sorted(set(ref.options) - {"-o", "-s", "-clamp"})
+    clamp = [a.lower() for a in ref.options.get("-clamp", [])]
+    if clamp == ["on"]:
+        # MTL: "-clamp on" maps one copy of the texture instead of repeating it; beyond
+        # [0, 1] the edge texels continue (GL_CLAMP_TO_EDGE), as three.js and Blender do.
+        mat.wrap = ("clamp", "clamp")
+    elif clamp not in ([], ["off"]):
+        warnings.append(f"{obj}: material {name!r}: map_Kd -clamp {' '.join(clamp)} is "
+                        "neither on nor off, ignored")
     if ignored:
         notes.append(f"material {name!r}: map_Kd options {' '.join(ignored)} ignored")
     if "-t" in ref.options:
