@@ -34,6 +34,18 @@ class Texture:
         return int(self.image.shape[1]), int(self.image.shape[0])
 
 
+def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 decoding of values in [0, 1] (float64)."""
+    c = np.asarray(encoded, np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 encoding of values in [0, 1] (float64), clipped to that range."""
+    c = np.clip(np.asarray(linear, np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
 WRAP_MODES = ("repeat", "clamp", "mirror")
 """Texture wrap modes: GL_REPEAT, GL_CLAMP_TO_EDGE and GL_MIRRORED_REPEAT."""
 

@@ -653,3 +653,21 @@ def test_texture_wrap_modes_survive_writing(tmp_path):
     assert "map_Kd -clamp on " in (tmp_path / "obj" / "s.mtl").read_text()
     back = load(tmp_path / "obj" / "s.obj")
     assert [m.wrap for m in back.materials] == [("clamp", "clamp"), ("repeat", "repeat")]
+
+
+def test_vertex_colours_survive_an_obj_round_trip(tmp_path):
+    rng = np.random.default_rng(4)
+    model = sphere_model(16, 8, materials=1, textured=False)
+    mesh = model.meshes[0]
+    levels = rng.integers(0, 256, (len(mesh.positions), 3)) / 255.0
+    linear = np.where(levels <= 0.04045, levels / 12.92, ((levels + 0.055) / 1.055) ** 2.4)
+    # seam copies of a position share its colour, as a scanner's per-point colour does
+    _, first = np.unique(mesh.positions, axis=0, return_inverse=True)
+    colours = np.c_[linear[first.ravel()], np.ones(len(linear))].astype(np.float32)
+    model = replace(model, meshes=[replace(mesh, colors=colours)])
+    path = write_model_file(model, tmp_path / "c")
+    back = load(path)
+    got = np.concatenate([m.colors for m in back.meshes])
+    pos = np.concatenate([m.positions for m in back.meshes])
+    want = {tuple(p): c for p, c in zip(mesh.positions, colours, strict=True)}
+    np.testing.assert_allclose(got, [want[tuple(p)] for p in pos], atol=2e-3)

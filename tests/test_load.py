@@ -860,3 +860,40 @@ def test_malformed_gltf_is_one_line_error(tmp_path: Path, name: str, content: by
     with pytest.raises(RendererError) as e:
         load_model(tmp_path / name)
     _one_line(e, name)
+
+
+def test_obj_vertex_colours_are_srgb_and_make_the_albedo(tmp_path: Path) -> None:
+    from renderer.turntable import turntable_frames
+
+    # The "v x y z r g b" extension: display (sRGB) colours, here 8-bit values as scanners
+    # write them. No material library: the colours alone are the albedo (Kd 1, not 0.8).
+    rgb = np.array([128, 64, 255]) / 255.0
+    lines = [f"v {x} {y} 0 {rgb[0]:.9g} {rgb[1]:.9g} {rgb[2]:.9g}"
+             for x, y in ((0, 0), (2, 0), (2, 1), (0, 1))]
+    (tmp_path / "c.obj").write_text("\n".join(lines) + "\nf 1 2 3\nf 1 3 4\n")
+    model = load_model(tmp_path / "c.obj")
+    (mesh,) = model.meshes
+    assert mesh.colors is not None
+    linear = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(mesh.colors[0], [*linear, 1.0], atol=1e-6)
+    np.testing.assert_array_equal(model.materials[0].base_color, [1, 1, 1, 1])
+    assert inspect_model(tmp_path / "c.obj")["vertex_colors"] is True
+    frame = next(iter(turntable_frames(model, "albedo", width=64, height=36, duration=0.1,
+                                       fps=10)))
+    assert np.abs(frame[18, 32].astype(int) - [128, 64, 255]).max() <= 1
+    # An explicit Kd multiplies them in linear light, as glTF's baseColorFactor does.
+    (tmp_path / "half.mtl").write_text("newmtl h\nKd 0.5 0.5 0.5\n")
+    (tmp_path / "h.obj").write_text("mtllib half.mtl\n" + "\n".join(lines)
+                                    + "\nusemtl h\nf 1 2 3\nf 1 3 4\n")
+    half = load_model(tmp_path / "h.obj")
+    np.testing.assert_allclose(half.materials[0].base_color[:3], 0.5)
+    np.testing.assert_allclose(half.meshes[0].colors[0, :3], linear, atol=1e-6)
+    # A textured material shows its texture alone, as Blender's importer does.
+    write_png(tmp_path / "tex.png", QUAD_IMAGE)
+    (tmp_path / "t.mtl").write_text("newmtl t\nmap_Kd tex.png\n")
+    uv_lines = "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+    (tmp_path / "t.obj").write_text("mtllib t.mtl\n" + "\n".join(lines) + "\n" + uv_lines
+                                    + "usemtl t\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n")
+    textured = load_model(tmp_path / "t.obj")
+    assert textured.meshes[0].colors is None and textured.materials[0].texture is not None
+    assert any("vertex colours ignored" in n for n in inspect_model(tmp_path / "t.obj")["notes"])

@@ -20,7 +20,7 @@ from PIL import Image
 
 from ..errors import RendererError
 from ..load.gltf import SAMPLER_WRAP
-from ..model import Material, Mesh, Model, Texture
+from ..model import Material, Mesh, Model, Texture, linear_to_srgb
 from ._geometry import weld
 from .texture import EncodedTexture
 
@@ -158,7 +158,9 @@ def write_obj(model: Model, folder: Path, stem: str, *, pristine: set[int] = fro
             if m.colors is not None:
                 colors[idx] = np.asarray(m.colors, np.float64)
     if len(points):
-        data = points if colors is None else np.concatenate([points, colors[:, :3]], axis=1)
+        # The v r g b extension holds display (sRGB) colours; Mesh.colors are linear.
+        data = points if colors is None else np.concatenate(
+            [points, linear_to_srgb(colors[:, :3])], axis=1)
         fmt = "v " + " ".join(["%.9g"] * data.shape[1])
         np.savetxt(out, data, fmt=fmt)
     if len(uv_points):

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import RendererError
-from ..model import Material, Mesh, Model
+from ..model import Material, Mesh, Model, srgb_to_linear
 from .images import TextureCache, TextureError, image_size
 from .mtl import MtlMaterial, parse_mtl, resolve_texture_path
 
@@ -276,6 +276,15 @@ def load_obj(
             mm = defined.get(mat.name)
             if mm is None or mm.kd is None:
                 mat.base_color[:3] = DEFAULT_KD
+        mm = defined.get(mat.name)
+        if mesh.colors is not None and mat.texture is not None:
+            # As Blender's importer: a textured material shows its texture; the colours
+            # (often the scanner's, from which the texture was made) would darken it.
+            mesh.colors = None
+            notes.append(f"material {mat.name!r}: vertex colours ignored, it has a texture")
+        elif mesh.colors is not None and (mm is None or mm.kd is None):
+            # The colours are the albedo: no default grey Kd darkens them.
+            mat.base_color[:3] = 1.0
     if override is None and not defined and all(m.uvs is not None for m in meshes):
         warnings.append(
             f"{path}: has texture coordinates but no material library; "
@@ -343,7 +352,31 @@ def _mesh(g: Any, mat_idx: int, path: Path) -> Mesh:
         material=mat_idx,
         uvs=uvs,
         normals=normals,
+        colors=_vertex_colors(g, len(positions), path),
     )
+
+
+def _vertex_colors(g: Any, count: int, path: Path) -> np.ndarray | None:
+    """The ``v x y z r g b [a]`` extension's colours as linear RGBA, or None.
+
+    The extension (MeshLab, scanners, photogrammetry) stores display colours, i.e. sRGB, as
+    Blender's importer also reads them; IEC 61966-2-1 decoding, alpha kept as is. trimesh
+    keeps the file's floats when the faces have a material, and 8-bit colours otherwise.
+    Values above 1 are taken as 0-255, as some exporters write them.
+    """
+    raw = dict(getattr(g, "vertex_attributes", {}) or {}).get("color")
+    if raw is not None and len(raw) == count:
+        c = np.asarray(raw, np.float64)
+        if c.size and c.max() > 1.0:
+            c = c / 255.0
+    elif getattr(g.visual, "kind", None) == "vertex" and len(g.visual.vertex_colors) == count:
+        c = np.asarray(g.visual.vertex_colors, np.float64) / 255.0
+    else:
+        return None
+    if c.ndim != 2 or c.shape[1] not in (3, 4) or not np.isfinite(c).all():
+        raise RendererError(f"{path}: vertex colours are not 3 or 4 finite numbers")
+    alpha = c[:, 3] if c.shape[1] == 4 else np.ones(len(c))
+    return np.c_[srgb_to_linear(np.clip(c[:, :3], 0.0, 1.0)), alpha].astype(np.float32)
 
 
 def _material(
