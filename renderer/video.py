@@ -459,9 +459,13 @@ def iter_frames(path: Path | str, kind: str = "y", *,
     # -xerror alone misses corruption now and then: with frame threads the h264 decoder may
     # conceal a damaged slice and report success (1 run in 10 here). err_detect=explode
     # makes every detected error a decoding failure, in every run.
+    # One frame thread per core, not ffmpeg's default of one more: scoring runs two or more
+    # decoders at once, and the extra thread only adds switching (bench/score.py, PSNR
+    # alone: 3-5 % more frames/s on cheap-to-decode pairs, the same on a heavy one).
+    threads = str(len(os.sched_getaffinity(0)))
     cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-xerror",
-           "-err_detect", "explode", *_input_args(path), "-map", "0:v:0", *out_args,
-           "-f", "rawvideo", "pipe:1"]
+           "-err_detect", "explode", "-threads", threads, *_input_args(path), "-map", "0:v:0",
+           *out_args, "-f", "rawvideo", "pipe:1"]
     with tempfile.TemporaryFile() as err:
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, bufsize=0)

@@ -56,9 +56,18 @@ def dct_matrix(n: int = BLOCK) -> np.ndarray:
     return d
 
 
-# Row-major flattened 8x8 block b times _KRON is the flattened D b D^T: both 1-D passes as
-# one (blocks x 64) @ (64 x 64) matrix product, which BLAS runs far better than 8-wide ones.
-_KRON = np.kron(dct_matrix(), dct_matrix()).T.astype(np.float32)
+def _coefficient_matrix(qmatrix: np.ndarray, q_norm: float) -> np.ndarray:
+    """(64, 64) float32 M such that a row-major flattened 8x8 block b times M is the
+    flattened D b D^T with each AC coefficient already weighted by q_norm / Q(u, v), and the
+    DC coefficient left as it is (it sets the block's scale). Both 1-D passes and the
+    weighting are one (blocks x 64) @ (64 x 64) product, which BLAS runs far better than
+    8-wide ones."""
+    weight = (q_norm / np.asarray(qmatrix, dtype=np.float64)).ravel()
+    weight[0] = 1.0
+    return (np.kron(dct_matrix(), dct_matrix()).T * weight[None, :]).astype(np.float32)
+
+
+_PLAIN_DCT = _coefficient_matrix(np.full((BLOCK, BLOCK), 1.0), 1.0)
 
 
 def _blocks(frame: np.ndarray) -> tuple[np.ndarray, int, int]:
@@ -69,14 +78,16 @@ def _blocks(frame: np.ndarray) -> tuple[np.ndarray, int, int]:
     return frame[: hb * BLOCK, : wb * BLOCK].reshape(hb, BLOCK, wb, BLOCK), hb, wb
 
 
-def _dct_rows(blocks: np.ndarray, gather: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """DCT of (Hb, 8, Wb, 8) ``blocks`` into ``out`` (>= Hb*Wb rows of 64), using ``gather``
-    (as large) for the blocks as float32 rows; returns the filled part of ``out``."""
+def _dct_rows(blocks: np.ndarray, gather: np.ndarray, out: np.ndarray,
+              matrix: np.ndarray = _PLAIN_DCT) -> np.ndarray:
+    """Coefficients (``matrix``, see ``_coefficient_matrix``) of (Hb, 8, Wb, 8) ``blocks``
+    into ``out`` (>= Hb*Wb rows of 64), using ``gather`` (as large) for the blocks as
+    float32 rows; returns the filled part of ``out``."""
     hb, _, wb, _ = blocks.shape
     rows = gather[: hb * wb]
     np.copyto(rows.reshape(hb, wb, BLOCK, BLOCK), blocks.transpose(0, 2, 1, 3),
               casting="unsafe")
-    return np.matmul(rows, _KRON, out=out[: hb * wb])
+    return np.matmul(rows, matrix, out=out[: hb * wb])
 
 
 def block_dct(frame: np.ndarray) -> np.ndarray:
@@ -88,16 +99,14 @@ def block_dct(frame: np.ndarray) -> np.ndarray:
     return _dct_rows(blocks, gather, out).reshape(hb, wb, BLOCK, BLOCK)
 
 
-def _jnd_rows(blocks: np.ndarray, gather: np.ndarray, out: np.ndarray, *,
-              dc_ref: float = DC_REF, exponent: float = EXPONENT, dc_min: float = DC_MIN,
-              qmatrix: np.ndarray = MPEG2_INTRA_QUANT, q_norm: float = Q_NORM) -> np.ndarray:
-    flat = _dct_rows(blocks, gather, out)
+def _jnd_rows(blocks: np.ndarray, gather: np.ndarray, out: np.ndarray, matrix: np.ndarray,
+              *, dc_ref: float = DC_REF, exponent: float = EXPONENT,
+              dc_min: float = DC_MIN) -> np.ndarray:
+    flat = _dct_rows(blocks, gather, out, matrix)
     dc = np.maximum(flat[:, 0].astype(np.float64), dc_min)
     scale = (dc ** (exponent - 1.0) / dc_ref ** exponent).astype(np.float32)
-    weight = (q_norm / np.asarray(qmatrix, dtype=np.float64)).astype(np.float32).ravel()
-    weight[0] = 0.0  # DC is not compared
     flat *= scale[:, None]
-    flat *= weight[None, :]
+    flat[:, 0] = 0.0  # DC is not compared
     return flat
 
 
@@ -110,7 +119,9 @@ def jnd(frame: np.ndarray, **params: Any) -> np.ndarray:
     """
     blocks, hb, wb = _blocks(frame)
     gather, out = (np.empty((hb * wb, BLOCK * BLOCK), np.float32) for _ in range(2))
-    return _jnd_rows(blocks, gather, out, **params).reshape(hb, wb, BLOCK, BLOCK)
+    matrix = _coefficient_matrix(params.pop("qmatrix", MPEG2_INTRA_QUANT),
+                                 params.pop("q_norm", Q_NORM))
+    return _jnd_rows(blocks, gather, out, matrix, **params).reshape(hb, wb, BLOCK, BLOCK)
 
 
 _STRIP_BLOCKS = 8  # block rows per strip: a strip's coefficients (~0.5 MB) stay in L2 cache
@@ -118,12 +129,12 @@ _scratch = threading.local()
 
 
 def _strip_work(blocks_per_strip: int) -> np.ndarray:
-    """This thread's four work arrays (gather, JND ref, JND dist, |difference|) for strips of
+    """This thread's three work arrays (gather, JND ref, JND dist) for strips of
     ``blocks_per_strip`` blocks, reused from frame to frame: fresh half-megabyte arrays would
     be mapped anew by glibc and page-fault on every strip."""
     work = getattr(_scratch, "work", None)
     if work is None or work.shape[1] != blocks_per_strip:
-        work = _scratch.work = np.empty((4, blocks_per_strip, BLOCK * BLOCK), np.float32)
+        work = _scratch.work = np.empty((3, blocks_per_strip, BLOCK * BLOCK), np.float32)
     return work
 
 
@@ -143,17 +154,19 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
                              f"{d.shape}")
     ref_blocks, hb, wb = _blocks(reference)
     dist_blocks = [_blocks(d)[0] for d in distorted]
-    gather, jnd_ref, jnd_dist, diff = _strip_work(_STRIP_BLOCKS * wb)
+    gather, jnd_ref, jnd_dist = _strip_work(_STRIP_BLOCKS * wb)
+    matrix = _coefficient_matrix(jnd_params.pop("qmatrix", MPEG2_INTRA_QUANT),
+                                 jnd_params.pop("q_norm", Q_NORM))
     sums = [0.0] * len(distorted)
     peaks = [0.0] * len(distorted)
     for b0 in range(0, hb, _STRIP_BLOCKS):
         rows = slice(b0, b0 + _STRIP_BLOCKS)
-        ref = _jnd_rows(ref_blocks[rows], gather, jnd_ref, **jnd_params)
+        ref = _jnd_rows(ref_blocks[rows], gather, jnd_ref, matrix, **jnd_params)
         for k, blocks in enumerate(dist_blocks):
-            dist = _jnd_rows(blocks[rows], gather, jnd_dist, **jnd_params)
-            d = cv2.absdiff(ref, dist, dst=diff[: len(ref)])
-            sums[k] += cv2.sumElems(d)[0]
-            peaks[k] = max(peaks[k], cv2.minMaxLoc(d)[1])
+            dist = _jnd_rows(blocks[rows], gather, jnd_dist, matrix, **jnd_params)
+            # sum and maximum of |ref - dist| without writing the difference out
+            sums[k] += cv2.norm(ref, dist, cv2.NORM_L1)
+            peaks[k] = max(peaks[k], cv2.norm(ref, dist, cv2.NORM_INF))
     n_ac = hb * wb * (BLOCK * BLOCK - 1)
     return [mean_weight * total / n_ac + max_weight * peak
             for total, peak in zip(sums, peaks, strict=True)]
