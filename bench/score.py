@@ -16,6 +16,13 @@ alike, it times (wall clock, median over --repeats):
 * ffmpeg: libvmaf's float_ms_ssim (one repeat; libvmaf also runs its default VMAF model,
   which the filter cannot switch off, so this is a generous peer).
 
+Then a floor for the all-metrics case (``--floor-frames`` pairs, one thread): the CPU per
+frame of our two decoders (ffmpeg + pipe), of each metric as it runs, and of the least
+any implementation of the metrics' definitions must do: MS-SSIM's four Gaussian-filtered
+maps at five scales (OpenCV's SIMD separable filter, the 11 taps as the definition states)
+and Video-DCT's block transforms of both frames (one float32 GEMM). Dividing the cores by
+the summed CPU gives the frames/s no schedule can beat, printed against ffmpeg.
+
 Each case runs in its own subprocess; its peak RSS is read from the child's ru_maxrss (the
 Python process) and RUSAGE_CHILDREN (the largest ffmpeg it started). Peak RSS is measured for
 a 150-frame and a --frames (450) pair to show that memory does not grow with clip length.
@@ -63,6 +70,68 @@ kids = resource.getrusage(resource.RUSAGE_CHILDREN)
 print(json.dumps({{"seconds": dt, "self_kb": 0, "child_kb": kids.ru_maxrss,
     "cpu": kids.ru_utime + kids.ru_stime}}))
 """
+
+
+FLOOR = r"""
+import json, resource, sys, time
+sys.path.insert(0, {repo!r})
+import cv2, numpy as np
+from threadpoolctl import threadpool_limits
+from renderer.metrics.dct import _PLAIN_DCT, video_dct_many
+from renderer.metrics.msssim import WEIGHTS, downsample, gaussian_1d, msssim
+from renderer.metrics.psnr import mse
+from renderer.video import iter_frames
+
+def cpu():
+    me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+decode, pairs = {{}}, []
+for name in ("ref", "dist"):
+    start, frames = cpu(), 0
+    for i, frame in enumerate(iter_frames({paths!r}[name])):
+        frames += 1
+        if name == "ref" and i < {n}:
+            pairs.append([frame.copy(), None])
+        elif name == "dist" and i < {n}:
+            pairs[i][1] = frame.copy()
+    decode[name] = 1000 * (cpu() - start) / frames
+
+def per_frame(fn):
+    start = time.process_time()
+    for a, b in pairs:
+        fn(a, b)
+    return 1000 * (time.process_time() - start) / len(pairs)
+
+g = gaussian_1d().astype(np.float32)
+def filtering_floor(a, b):
+    u = a.astype(np.float32)
+    for _ in WEIGHTS:
+        out = np.empty_like(u)
+        for _ in range(4):  # mu_u, mu_v, w*u^2, w*v^2: the fewest maps the formulas allow
+            cv2.sepFilter2D(u, -1, g, g, dst=out)
+        u = downsample(u)
+rows = np.zeros((pairs[0][0].size // 64, 64), np.float32)
+out = np.empty_like(rows)
+def transform_floor(a, b):
+    for _ in range(2):
+        np.matmul(rows, _PLAIN_DCT, out=out)
+
+cv2.setNumThreads(1)
+with threadpool_limits(1):
+    result = {{"decode_ref": decode["ref"], "decode_dist": decode["dist"],
+              "psnr": per_frame(mse), "msssim": per_frame(msssim),
+              "dct": per_frame(lambda a, b: video_dct_many(a, [b])),
+              "msssim_filter_floor": per_frame(filtering_floor),
+              "dct_transform_floor": per_frame(transform_floor)}}
+print(json.dumps(result))
+"""
+
+
+def floor(ref: Path, dist: Path, frames: int) -> dict:
+    code = FLOOR.format(repo=str(REPO), paths={"ref": str(ref), "dist": str(dist)}, n=frames)
+    res = subprocess.run([PY, "-c", code], check=True, capture_output=True, text=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def ffmpeg(*args: str) -> None:
@@ -144,6 +213,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/score-bench"))
     ap.add_argument("--pairs", default="noise,crf35,render")
+    ap.add_argument("--floor-frames", type=int, default=30,
+                    help="frame pairs timed for the floor (0: skip it)")
     ap.add_argument("--vmaf-pairs", default="noise",
                     help="pairs on which to run the slow (~1-5 frames/s) libvmaf peer, once "
                          "('' for none)")
@@ -201,11 +272,29 @@ def main() -> None:
         print(f"peak RSS, ffmpeg psnr+ssim (one process): {rss['ffmpeg']['child_kb'] / mb:.0f} MB")
         summary[pair] = {"fps": fps, "ratio_all": fps["all"] / fps["ffmpeg"],
                          "ratio_psnr": fps["psnr"] / fps["ffmpeg"]}
+        if args.floor_frames:
+            f = floor(ref, dist, args.floor_frames)
+            cores = len(os.sched_getaffinity(0))
+            decode = f["decode_ref"] + f["decode_dist"]
+            ours = decode + f["psnr"] + f["msssim"] + f["dct"]
+            least = decode + f["msssim_filter_floor"] + f["dct_transform_floor"]
+            print(f"CPU ms per frame, one thread: decode ref {f['decode_ref']:.1f} + dist "
+                  f"{f['decode_dist']:.1f}; psnr {f['psnr']:.2f}, msssim {f['msssim']:.1f} "
+                  f"(its Gaussian filtering alone {f['msssim_filter_floor']:.1f}), dct "
+                  f"{f['dct']:.1f} (its block transforms alone "
+                  f"{f['dct_transform_floor']:.1f})")
+            print(f"bound on {cores} cores: ours as they run {cores * 1000 / ours:.1f} frames/s"
+                  f" = {cores * 1000 / ours / fps['ffmpeg']:.2f}x ffmpeg; filtering and "
+                  f"transforms alone {cores * 1000 / least:.1f} frames/s = "
+                  f"{cores * 1000 / least / fps['ffmpeg']:.2f}x ffmpeg")
+            summary[pair]["floor_ratio"] = cores * 1000 / least / fps["ffmpeg"]
         print(f"load average now {os.getloadavg()[0]:.2f}")
     print("\ntargets: all >= 0.4x, psnr >= 0.8x of ffmpeg psnr+ssim")
     for pair, s in summary.items():
+        bound = (f" (bound from the filtering and transforms alone: {s['floor_ratio']:.2f}x)"
+                 if "floor_ratio" in s else "")
         print(f"  {pair}: all {s['ratio_all']:.2f}x {'OK' if s['ratio_all'] >= 0.4 else 'MISS'},"
-              f" psnr {s['ratio_psnr']:.2f}x {'OK' if s['ratio_psnr'] >= 0.8 else 'MISS'}")
+              f" psnr {s['ratio_psnr']:.2f}x {'OK' if s['ratio_psnr'] >= 0.8 else 'MISS'}{bound}")
 
 
 if __name__ == "__main__":
