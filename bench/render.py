@@ -9,15 +9,18 @@ Figures, each measured in the same run on the same machine:
    checked: the bare loop's last frame is compared with ours (max difference, share of
    pixels off by more than 1). A second, minimal bare loop (no sRGB decoding or encoding, a
    directional light) is timed on --minimal-models to show what correct colour costs.
-2. the same against pyrender's OffscreenRenderer (EGL) in a child process run by an
-   interpreter that has pyrender (``--pyrender-python``). Target: ours >= 3x pyrender.
+2. the same against pyrender's OffscreenRenderer (EGL, the materials' texture wrap modes)
+   in a child process run by an interpreter that has pyrender (``--pyrender-python``),
+   which renders a block whenever asked. Target: ours >= 3x pyrender.
 3. end-to-end seconds of the full 15 s clip with h264 encoding (``render_turntables``)
    against render-only plus encode-only seconds. Target: end-to-end < the sum.
 4. peak RSS (the process and its ffmpeg) of a 3 s and a 15 s clip, each rendered and encoded
    in a fresh process. Target: equal within 5 %.
 
-Throughput figures are medians over blocks that alternate between ours and the bare loop,
-so that load from other processes on this (noisy, 2-core) machine hits both alike.
+Throughput figures are medians over blocks that take turns between ours, the bare loops and
+pyrender, and each ratio is the median of the ratios within a block, so that load from
+other processes on this (noisy, 2-core) machine hits both sides of a ratio alike. Every
+loop renders WARMUP frames before it is timed.
 
 Usage: python bench/render.py [--quick] [--assets DIR] [--json FILE]
                               [--pyrender-python PATH] [--sections fps,pyrender,clip,rss]
@@ -26,6 +29,7 @@ Usage: python bench/render.py [--quick] [--assets DIR] [--json FILE]
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -69,12 +73,11 @@ def log(message: str) -> None:
 # =========================================================================== bare moderngl
 
 # Two bare loops. "same" does the draw ours does, written out plainly: sRGB textures
-# (GL_SRGB8_ALPHA8) wrapped as the material says (moderngl has no mirrored repeat, so the
-# shader folds such coordinates), the camera-fixed spot light with its soft cone, two-sided
-# Lambert + ambient, Blinn-Phong where Ks > 0 and Ns >= 1, sRGB encoding with pow(). The
-# bench checks that it produces our pixels. "minimal" is the least one could draw: RGBA8
-# textures sampled as if linear, a directional light, no encoding; its ratio is the price of
-# correct colour and of the spot light, not of our code.
+# (GL_SRGB8_ALPHA8) wrapped as the material says, the camera-fixed spot light with its soft
+# cone, two-sided Lambert + ambient, Blinn-Phong where Ks > 0 and Ns >= 1, sRGB encoding
+# with pow(). The bench checks that it produces our pixels. "minimal" is the least one
+# could draw: RGBA8 textures sampled as if linear, a directional light, no encoding; its
+# ratio is the price of correct colour and of the spot light, not of our code.
 _BARE_VERTEX = """
 #version 330
 uniform mat4 u_mvp;
@@ -98,7 +101,6 @@ _BARE_FRAGMENT_SAME = """
 #version 330
 uniform sampler2D u_texture;
 uniform bool u_has_texture;
-uniform vec2 u_mirror;
 uniform vec4 u_base_color;
 uniform bool u_shaded;
 uniform vec3 u_light_position;
@@ -115,12 +117,7 @@ out vec4 frag_color;
 void main() {
     vec3 c = u_base_color.rgb;
     if (u_has_texture) {
-        if (u_mirror == vec2(0.0)) {
-            c *= texture(u_texture, v_uv).rgb;
-        } else {
-            vec2 uv = mix(v_uv, 1.0 - abs(mod(v_uv, 2.0) - 1.0), u_mirror);
-            c *= textureGrad(u_texture, uv, dFdx(v_uv), dFdy(v_uv)).rgb;
-        }
+        c *= texture(u_texture, v_uv).rgb;
     }
     if (u_shaded) {
         vec3 n = normalize(v_normal) * (gl_FrontFacing ? 1.0 : -1.0);
@@ -177,6 +174,8 @@ class BareLoop:
                  samples: int, variant: str = "same") -> None:
         import moderngl
 
+        from renderer.gl.context import set_texture_wrap
+
         self.moderngl = moderngl
         self.ctx = ctx = moderngl.create_standalone_context(backend="egl", require=330)
         self.width, self.height = width, height
@@ -192,9 +191,8 @@ class BareLoop:
                                   else None)
                 gpu.build_mipmaps()
                 gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-                if variant == "same":  # clamp, and mirror (folded in the shader), clamp
-                    gpu.repeat_x = material.wrap[0] == "repeat"
-                    gpu.repeat_y = material.wrap[1] == "repeat"
+                if variant == "same":  # moderngl cannot say GL_MIRRORED_REPEAT itself
+                    set_texture_wrap(ctx, gpu, material.wrap)
                 self.textures[id(material.texture)] = gpu
         self.batches = []
         for mesh, normal in zip(model.meshes, normals, strict=True):
@@ -244,7 +242,6 @@ class BareLoop:
         for vao, material, specular, texture in self.batches:
             program["u_base_color"].value = tuple(float(c) for c in material.base_color)
             program["u_has_texture"].value = texture is not None
-            self._set("u_mirror", tuple(float(w == "mirror") for w in material.wrap))
             self._set("u_has_specular", specular)
             if specular:
                 self._set("u_specular", tuple(float(c) for c in material.specular))
@@ -333,43 +330,54 @@ def same_pixels(ours: np.ndarray, bare: np.ndarray) -> dict[str, float]:
 
 
 def measure_fps(name: str, model: Any, normals: list[np.ndarray], blocks: int, timed: int,
-                variants: tuple[str, ...]) -> dict[str, Any]:
+                variants: tuple[str, ...], peer: PyrenderPeer | None) -> dict[str, Any]:
+    """Blocks of ours, of each bare loop and of pyrender (``peer``) taking turns; each ratio
+    is the median over blocks of the ratio within a block."""
     from _common import median
 
     result: dict[str, Any] = {}
     for mode in ("shaded", "albedo"):
         ours: list[float] = []
         ours_cpu: list[float] = []
-        bare: dict[str, list[float]] = {v: [] for v in variants}
-        ratios: dict[str, list[float]] = {v: [] for v in variants}
-        cpu_ratios: dict[str, list[float]] = {v: [] for v in variants}
+        peers = [*variants, *(["pyrender"] if peer else [])]
+        fps: dict[str, list[float]] = {v: [] for v in peers}
+        ratios: dict[str, list[float]] = {v: [] for v in peers}
+        cpu_ratios: dict[str, list[float]] = {v: [] for v in peers}
         check: dict[str, float] = {}
         for b in range(blocks):
             # Alternate which runs first so a slow drift of machine load favours none.
-            order = ["ours", *variants]
+            order = ["ours", *peers]
             if b % 2:
                 order.reverse()
-            runs = {k: (ours_block(model, mode, timed) if k == "ours"
-                        else bare_block(model, normals, mode, timed, k)) for k in order}
-            o = runs["ours"]
-            ours.append(fps_of(o[0]))
-            ours_cpu.append(sum(o[1]) / len(o[1]))
-            for v in variants:
-                r = runs[v]
-                bare[v].append(fps_of(r[0]))
-                ratios[v].append(ours[-1] / bare[v][-1])
+            runs: dict[str, tuple[float, float]] = {}
+            frames: dict[str, np.ndarray] = {}
+            for k in order:
+                if k == "pyrender":
+                    assert peer is not None
+                    runs[k] = peer.block(mode)
+                    continue
+                wall, cpu, frames[k] = (ours_block(model, mode, timed) if k == "ours"
+                                        else bare_block(model, normals, mode, timed, k))
+                runs[k] = (fps_of(wall), sum(cpu) / len(cpu))
+            ours.append(runs["ours"][0])
+            ours_cpu.append(runs["ours"][1])
+            for v in peers:
+                fps[v].append(runs[v][0])
+                ratios[v].append(runs["ours"][0] / runs[v][0])
                 # CPU seconds per frame hardly depend on other processes' load: a second view.
-                cpu_ratios[v].append(sum(r[1]) / sum(o[1]))
+                cpu_ratios[v].append(runs[v][1] / runs["ours"][1])
             if b == 0 and "same" in variants:
-                check = same_pixels(o[2], runs["same"][2])
+                check = same_pixels(frames["ours"], frames["same"])
         row: dict[str, Any] = {"ours_fps": median(ours), "ours_cpu_s_per_frame": median(ours_cpu),
                                "ours_blocks": ours, "same_draw_check": check}
-        for v in variants:
-            suffix = "" if v == "same" else f"_{v}"
-            row[f"bare{suffix}_fps"] = median(bare[v])
-            row[f"ratio{suffix}"] = median(ratios[v])
-            row[f"cpu_ratio{suffix}"] = median(cpu_ratios[v])
-            row[f"bare{suffix}_blocks"] = bare[v]
+        for v in peers:
+            key = {"same": "bare", "minimal": "bare_minimal", "pyrender": "pyrender"}[v]
+            ratio = {"same": "ratio", "minimal": "ratio_minimal",
+                     "pyrender": "pyrender_ratio"}[v]
+            row[f"{key}_fps"] = median(fps[v])
+            row[f"{key}_blocks"] = fps[v]
+            row[ratio] = median(ratios[v])
+            row[ratio.replace("ratio", "cpu_ratio")] = median(cpu_ratios[v])
         result[mode] = row
         extra = "".join(f", minimal loop {row['bare_minimal_fps']:.2f} fps (ratio "
                         f"{row['ratio_minimal']:.2f})" for v in variants if v == "minimal")
@@ -395,7 +403,7 @@ def pyrender_status(python: str) -> tuple[bool, str]:
     return True, f"pyrender {proc.stdout.strip()} via {python}"
 
 
-def pyrender_spec(model: Any, blocks: int, timed: int) -> dict[str, Any]:
+def pyrender_spec(model: Any, timed: int) -> dict[str, Any]:
     from renderer.scene import fit_framing, turntable_angles
 
     scene = _scene(WARMUP + timed)
@@ -403,8 +411,7 @@ def pyrender_spec(model: Any, blocks: int, timed: int) -> dict[str, Any]:
     view = framing.view_matrix()
     return {
         "warmup": WARMUP,
-        "width": WIDTH, "height": HEIGHT, "blocks": blocks,
-        "modes": ["shaded", "albedo"],
+        "width": WIDTH, "height": HEIGHT,
         "fov_y": framing.fov_y, "near": framing.near, "far": framing.far,
         "model_views": [(view @ framing.model_matrix(float(d))).tolist()
                         for d in turntable_angles(scene)],
@@ -415,19 +422,49 @@ def pyrender_spec(model: Any, blocks: int, timed: int) -> dict[str, Any]:
     }
 
 
-def measure_pyrender(python: str, npz: Path, spec: dict[str, Any]) -> dict[str, Any]:
-    env = dict(os.environ, PYOPENGL_PLATFORM="egl")
-    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as handle:
-        json.dump(spec, handle)
-    try:
-        proc = subprocess.run([python, __file__, "--child-pyrender", str(npz), handle.name],
-                              capture_output=True, text=True, env=env, timeout=1800)
-    finally:
-        os.unlink(handle.name)
-    if proc.returncode != 0:
-        last = (proc.stderr.strip().splitlines() or ["?"])[-1]
-        raise RuntimeError(f"pyrender child failed: {last}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+class PyrenderPeer:
+    """pyrender's OffscreenRenderer (EGL) in a child process run by the pyrender interpreter,
+    rendering one block of frames per request: its blocks take turns with ours, so a change
+    in the machine's load hits both sides of a ratio alike."""
+
+    def __init__(self, python: str, npz: Path, spec: dict[str, Any]) -> None:
+        with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as handle:
+            json.dump(spec, handle)
+        self._spec = handle.name
+        self._stderr = tempfile.TemporaryFile("w+")
+        self._proc = subprocess.Popen(
+            [python, __file__, "--child-pyrender", str(npz), self._spec],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True,
+            env=dict(os.environ, PYOPENGL_PLATFORM="egl"))
+        self._reply()  # the scene is built
+
+    def _reply(self) -> dict[str, Any]:
+        assert self._proc.stdout is not None
+        line = self._proc.stdout.readline()
+        if not line:
+            self._stderr.seek(0)
+            last = (self._stderr.read().strip().splitlines() or ["?"])[-1]
+            raise RuntimeError(f"pyrender child failed: {last}")
+        return json.loads(line)
+
+    def block(self, mode: str) -> tuple[float, float]:
+        """Frames/s and CPU seconds per frame of one block."""
+        assert self._proc.stdin is not None
+        self._proc.stdin.write(mode + "\n")
+        self._proc.stdin.flush()
+        reply = self._reply()
+        return reply["fps"], reply["cpu_s_per_frame"]
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            assert self._proc.stdin is not None
+            self._proc.stdin.close()
+        try:
+            self._proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+        self._stderr.close()
+        os.unlink(self._spec)
 
 
 def child_pyrender(npz: str, spec_file: str) -> None:
@@ -436,17 +473,25 @@ def child_pyrender(npz: str, spec_file: str) -> None:
 
     spec = json.loads(Path(spec_file).read_text())
     data = np.load(npz)
-    n_meshes, n_materials, n_textures = (int(v) for v in data["counts"])
-    sampler = pyrender.Sampler(magFilter=0x2601, minFilter=0x2703)  # LINEAR, LINEAR_MIPMAP_LINEAR
-    textures = [pyrender.Texture(source=data[f"texture{i}"], source_channels="RGBA",
-                                 sampler=sampler) for i in range(n_textures)]
+    n_meshes, n_materials, _ = (int(v) for v in data["counts"])
+    textures: dict[tuple[int, int, int], Any] = {}  # by (image, wrapS, wrapT)
+
+    def texture(index: int, wrap: tuple[int, int]) -> Any:
+        if (index, *wrap) not in textures:
+            sampler = pyrender.Sampler(magFilter=0x2601, minFilter=0x2703,  # trilinear
+                                       wrapS=wrap[0], wrapT=wrap[1])
+            textures[index, *wrap] = pyrender.Texture(
+                source=data[f"texture{index}"], source_channels="RGBA", sampler=sampler)
+        return textures[index, *wrap]
+
     materials = []
     for i in range(n_materials):
         index = int(data[f"material{i}_texture"])
+        wrap = tuple(int(e) for e in data[f"material{i}_wrap"])
         # Matte, two-sided: as close to our Lambert + two-sided lighting as the PBR model goes.
         materials.append(pyrender.MetallicRoughnessMaterial(
             baseColorFactor=data[f"material{i}_base_color"].tolist(),
-            baseColorTexture=textures[index] if index >= 0 else None,
+            baseColorTexture=texture(index, wrap) if index >= 0 else None,
             metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True))
     primitives = []
     for i in range(n_meshes):
@@ -474,24 +519,21 @@ def child_pyrender(npz: str, spec_file: str) -> None:
     renderer = pyrender.OffscreenRenderer(spec["width"], spec["height"])
     flags = {"shaded": pyrender.RenderFlags.NONE, "albedo": pyrender.RenderFlags.FLAT}
     poses = [np.array(m) for m in spec["model_views"]]
-    results: dict[str, list[float]] = {mode: [] for mode in spec["modes"]}
-    cpu: dict[str, list[float]] = {mode: [] for mode in spec["modes"]}
-    for _ in range(spec["blocks"]):
-        for mode in spec["modes"]:
-            wall, used = 0.0, 0.0
-            for i, pose in enumerate(poses):
-                scene.set_pose(mesh_node, pose)
-                start = (time.perf_counter(), time.process_time())
-                color, _depth = renderer.render(scene, flags=flags[mode])
-                if i >= spec["warmup"]:
-                    wall += time.perf_counter() - start[0]
-                    used += time.process_time() - start[1]
-            assert color.shape == (spec["height"], spec["width"], 3)
-            timed = len(poses) - spec["warmup"]
-            results[mode].append(timed / wall)
-            cpu[mode].append(used / timed)
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:  # one block per requested mode, until the parent closes stdin
+        mode = line.strip()
+        wall, used = 0.0, 0.0
+        for i, pose in enumerate(poses):
+            scene.set_pose(mesh_node, pose)
+            start = (time.perf_counter(), time.process_time())
+            color, _depth = renderer.render(scene, flags=flags[mode])
+            if i >= spec["warmup"]:
+                wall += time.perf_counter() - start[0]
+                used += time.process_time() - start[1]
+        assert color.shape == (spec["height"], spec["width"], 3)
+        timed = len(poses) - spec["warmup"]
+        print(json.dumps({"fps": timed / wall, "cpu_s_per_frame": used / timed}), flush=True)
     renderer.delete()
-    print(json.dumps({"fps_blocks": results, "cpu_s_per_frame_blocks": cpu}))
 
 
 # =========================================================================== clips
@@ -740,7 +782,6 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
         GENERATED_NAME,
         generated_model,
         machine_description,
-        median,
         quartile_rss,
         save_model_npz,
     )
@@ -795,27 +836,25 @@ def run(args: argparse.Namespace, sections: set[str]) -> int:
                                      "textures": sorted({m.texture.size for m in model.materials
                                                          if m.texture is not None}),
                                      "timed_frames": n_timed}
-            if "fps" in sections:
-                variants = (BARE_VARIANTS if name in minimal_models else ("same",))
-                entry.update(measure_fps(name, model, normals, blocks, n_timed, variants))
+            variants = (BARE_VARIANTS if name in minimal_models else ("same",)
+                        ) if "fps" in sections else ()
+            peer = None
             if pyrender_python is not None:
                 try:
-                    pyr = measure_pyrender(pyrender_python, npz_paths[name],
-                                           pyrender_spec(model, blocks, n_timed))
-                    for mode, values in pyr["fps_blocks"].items():
-                        row = entry.setdefault(mode, {})
-                        row["pyrender_fps"] = median(values)
-                        row["pyrender_blocks"] = values
-                        row["pyrender_cpu_s_per_frame"] = median(
-                            pyr["cpu_s_per_frame_blocks"][mode])
-                        if "ours_fps" in row:
-                            row["pyrender_ratio"] = row["ours_fps"] / row["pyrender_fps"]
-                            row["pyrender_cpu_ratio"] = (row["pyrender_cpu_s_per_frame"]
-                                                         / row["ours_cpu_s_per_frame"])
-                        log(f"{name} {mode}: pyrender {median(values):.2f} fps")
-                except (RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
+                    peer = PyrenderPeer(pyrender_python, npz_paths[name],
+                                        pyrender_spec(model, n_timed))
+                except (RuntimeError, ValueError) as exc:
                     entry["pyrender_error"] = str(exc)
                     log(f"{name}: {exc}")
+            try:
+                entry.update(measure_fps(name, model, normals, blocks, n_timed, variants, peer))
+            except (RuntimeError, ValueError) as exc:  # the peer failed mid-way: ours alone
+                entry["pyrender_error"] = str(exc)
+                log(f"{name}: {exc}")
+                entry.update(measure_fps(name, model, normals, blocks, n_timed, variants, None))
+            finally:
+                if peer is not None:
+                    peer.close()
             fps[name] = entry
         for name, why in skipped.items():
             fps[name] = {"skipped": why}

@@ -1,16 +1,12 @@
 #version 330
 // Specialised at compile time (see renderer/gl/draw.py): SHADED (else albedo mode, unlit),
-// TEXTURED, VERTEX_COLORS, SPECULAR (Blinn-Phong, only for materials with Ks > 0), MIRROR
-// (a texture wrapping GL_MIRRORED_REPEAT along the axes u_mirror selects).
+// TEXTURED, VERTEX_COLORS, SPECULAR (Blinn-Phong, only for materials with Ks > 0).
 // Shading is computed in linear light and encoded to sRGB (IEC 61966-2-1) here, into an 8-bit
 // target: the unorm conversion rounds to nearest, so albedo texels come back exactly.
 uniform vec4 u_base_color;      // linear RGBA factor (Kd, baseColorFactor)
 #ifdef TEXTURED
 uniform sampler2D u_texture;    // GL_SRGB8_ALPHA8: the sampler returns linear values
 in vec2 v_uv;
-#ifdef MIRROR
-uniform vec2 u_mirror;          // 1 along mirrored axes, whose sampler wrap clamps
-#endif
 #endif
 #ifdef VERTEX_COLORS
 in vec4 v_color;
@@ -45,16 +41,7 @@ void main() {
     color *= v_color.rgb;
 #endif
 #ifdef TEXTURED
-#ifdef MIRROR
-    // Fold the coordinate into [0, 1], reflected on odd periods, as GL_MIRRORED_REPEAT
-    // does; the unfolded coordinate's derivatives pick the level of detail it would pick.
-    // With the sampler clamping, the bilinear footprint at a fold repeats the edge texel,
-    // as the mirrored wrap does.
-    vec2 uv = mix(v_uv, 1.0 - abs(mod(v_uv, 2.0) - 1.0), u_mirror);
-    color *= textureGrad(u_texture, uv, dFdx(v_uv), dFdy(v_uv)).rgb;
-#else
     color *= texture(u_texture, v_uv).rgb;
-#endif
 #endif
 #ifdef SHADED
     // Two-sided lighting: a back face is lit as if its normal pointed at the viewer.

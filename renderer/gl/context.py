@@ -8,6 +8,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import moderngl
@@ -16,6 +17,9 @@ from ..errors import RendererError
 
 BACKENDS = ("auto", "egl", "osmesa")
 GL_REQUIRED = 330
+
+_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, _GL_TEXTURE_WRAP_T = 0x0DE1, 0x2802, 0x2803
+_GL_WRAP = {"repeat": 0x2901, "clamp": 0x812F, "mirror": 0x8370}
 
 _EGL_HINT = "EGL: install the Debian packages libegl1 and libgl1-mesa-dri"
 _OSMESA_HINT = "OSMesa: install the Debian package libosmesa6"
@@ -43,6 +47,33 @@ class GLContext:
 
     def release(self) -> None:
         self.ctx.release()
+
+
+def set_texture_wrap(ctx: moderngl.Context, texture: moderngl.Texture,
+                     wrap: tuple[str, str]) -> None:
+    """GL_TEXTURE_WRAP_S/T of ``texture`` ("repeat", "clamp" or "mirror"). moderngl sets
+    only REPEAT and CLAMP_TO_EDGE, so this calls glTexParameteri itself; the texture stays
+    unbound afterwards, and moderngl binds textures afresh at each use."""
+    bind = _gl_function(ctx, "glBindTexture", [ctypes.c_uint, ctypes.c_uint])
+    parameter = _gl_function(ctx, "glTexParameteri", [ctypes.c_uint, ctypes.c_uint, ctypes.c_int])
+    bind(_GL_TEXTURE_2D, texture.glo)
+    parameter(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, _GL_WRAP[wrap[0]])
+    parameter(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_T, _GL_WRAP[wrap[1]])
+    bind(_GL_TEXTURE_2D, 0)
+
+
+def _gl_function(ctx: moderngl.Context, name: str, argtypes: list[type]) -> Callable[..., None]:
+    loader = (ctx.extra or {}).get("osmesa_loader")
+    if loader is not None:
+        address = loader.load_opengl_function(name)
+    else:
+        egl = ctypes.CDLL(ctypes.util.find_library("EGL"))
+        egl.eglGetProcAddress.restype = ctypes.c_void_p
+        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+        address = egl.eglGetProcAddress(name.encode())
+    if not address:
+        raise RendererError(f"OpenGL function {name} is not available")
+    return ctypes.CFUNCTYPE(None, *argtypes)(address)
 
 
 def _egl_context() -> moderngl.Context:

@@ -46,7 +46,7 @@ from ..geometry import hull_points
 from ..model import Model, Texture
 from ..resources import shader_source
 from ..scene import Framing, Scene, up_vector
-from .context import GLContext
+from .context import GLContext, set_texture_wrap
 
 _GL_SRGB8_ALPHA8 = 0x8C43
 # Clip-space y reversal: the framebuffer's first row (glReadPixels' first) becomes the top.
@@ -77,9 +77,6 @@ class _Batch:
     faces: int
     material: int
     textured: bool
-    mirrored: tuple[bool, bool]
-    """Axes whose texture wrap is GL_MIRRORED_REPEAT, which moderngl's samplers cannot set:
-    the fragment shader folds those coordinates and the sampler clamps."""
     colored: bool
     specular: bool
     vaos: dict[bool, moderngl.VertexArray]
@@ -104,7 +101,6 @@ class FrameRenderer:
         self.warnings: list[str] = []
         self.textures: list[TextureRecord] = []
         self._programs: dict[tuple[bool, ...], moderngl.Program] = {}
-        self._samplers: dict[tuple[str, str], moderngl.Sampler] = {}
         self._gpu_textures = self._upload_textures()
         self._batches = [self._upload_mesh(i, n, c)
                          for i, (n, c) in enumerate(zip(normals, closed_faces, strict=True))]
@@ -120,45 +116,43 @@ class FrameRenderer:
 
     # --- upload ---------------------------------------------------------------------------
 
-    def _upload_textures(self) -> dict[int, moderngl.Texture]:
-        by_identity: dict[int, moderngl.Texture] = {}
+    def _upload_textures(self) -> dict[tuple[int, tuple[str, str]], moderngl.Texture]:
+        """One GPU texture per texture and wrap mode (a texture that two materials wrap
+        differently is uploaded twice: wrapping is the texture's own state here)."""
+        uploaded: dict[tuple[int, tuple[str, str]], moderngl.Texture] = {}
         limit = self.gl.max_texture_size
         for material in self.model.materials:
             texture = material.texture
-            if texture is None or id(texture) in by_identity:
+            key = (id(texture), material.wrap)
+            if texture is None or key in uploaded:
                 continue
-            by_identity[id(texture)] = self._upload_texture(texture, limit)
-        return by_identity
+            first = not any(k[0] == id(texture) for k in uploaded)
+            uploaded[key] = gpu = self._upload_texture(texture, limit, record=first)
+            set_texture_wrap(self.ctx, gpu, material.wrap)
+        return uploaded
 
-    def _upload_texture(self, texture: Texture, limit: int) -> moderngl.Texture:
+    def _upload_texture(self, texture: Texture, limit: int, record: bool) -> moderngl.Texture:
         image = texture.image
         width, height = texture.size
         if max(width, height) > limit:
             scale = limit / max(width, height)
             new_size = (max(1, round(width * scale)), max(1, round(height * scale)))
             image = np.asarray(Image.fromarray(image).resize(new_size, Image.Resampling.LANCZOS))
-            self.warnings.append(f"{texture.source}: {width}x{height} exceeds "
-                                 f"GL_MAX_TEXTURE_SIZE {limit}, downscaled to "
-                                 f"{new_size[0]}x{new_size[1]}")
-        self.textures.append(TextureRecord(texture.source, (width, height),
-                                           (int(image.shape[1]), int(image.shape[0]))))
+            if record:
+                self.warnings.append(f"{texture.source}: {width}x{height} exceeds "
+                                     f"GL_MAX_TEXTURE_SIZE {limit}, downscaled to "
+                                     f"{new_size[0]}x{new_size[1]}")
+        if record:
+            self.textures.append(TextureRecord(texture.source, (width, height),
+                                               (int(image.shape[1]), int(image.shape[0]))))
         # GL's first row is t = 0, the bottom of the image in our UV convention.
         data = np.ascontiguousarray(image[::-1])
         gpu = self.ctx.texture((data.shape[1], data.shape[0]), 4, data,
                                internal_format=_GL_SRGB8_ALPHA8)
         gpu.build_mipmaps()
+        gpu.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        gpu.anisotropy = float(self.scene.anisotropy)
         return gpu
-
-    def _sampler(self, wrap: tuple[str, str]) -> moderngl.Sampler:
-        """Filtering and wrapping of a material's texture: a texture shared by materials
-        that wrap differently is sampled through a sampler object per wrap mode."""
-        if wrap not in self._samplers:
-            sampler = self.ctx.sampler(repeat_x=wrap[0] == "repeat",
-                                       repeat_y=wrap[1] == "repeat")
-            sampler.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-            sampler.anisotropy = float(self.scene.anisotropy)
-            self._samplers[wrap] = sampler
-        return self._samplers[wrap]
 
     @property
     def culled_fraction(self) -> float:
@@ -184,8 +178,8 @@ class FrameRenderer:
         # a material is treated as matte, as Blender's importer does.
         specular = (bool(self.scene.light.specular) and material.shininess >= 1
                     and bool(np.any(material.specular > 0)))
-        textured = (material.texture is not None and id(material.texture) in self._gpu_textures
-                    and mesh.uvs is not None)
+        textured = (material.texture is not None and mesh.uvs is not None
+                    and (id(material.texture), material.wrap) in self._gpu_textures)
         return _Batch(
             vbo=self.ctx.buffer(vertex),
             # A stable order keeps the file's face order within each range: it decides
@@ -193,16 +187,14 @@ class FrameRenderer:
             ibo=self.ctx.buffer(np.ascontiguousarray(
                 mesh.faces[np.argsort(~closed, kind="stable")], dtype=np.uint32)),
             closed_faces=int(closed.sum()), faces=len(mesh.faces),
-            material=mesh.material, textured=textured,
-            mirrored=(textured and material.wrap[0] == "mirror",
-                      textured and material.wrap[1] == "mirror"),
-            colored=mesh.colors is not None, specular=specular, vaos={})
+            material=mesh.material, textured=textured, colored=mesh.colors is not None,
+            specular=specular, vaos={})
 
-    def _program(self, shaded: bool, textured: bool, colored: bool, specular: bool,
-                  mirror: bool) -> moderngl.Program:
-        key = (shaded, textured, colored, specular and shaded, mirror and textured)
+    def _program(self, shaded: bool, textured: bool, colored: bool,
+                 specular: bool) -> moderngl.Program:
+        key = (shaded, textured, colored, specular and shaded)
         if key not in self._programs:
-            names = ("SHADED", "TEXTURED", "VERTEX_COLORS", "SPECULAR", "MIRROR")
+            names = ("SHADED", "TEXTURED", "VERTEX_COLORS", "SPECULAR")
             defines = "".join(f"#define {n}\n" for n, on in zip(names, key, strict=True) if on)
 
             def source(name: str) -> str:
@@ -222,8 +214,7 @@ class FrameRenderer:
 
     def _vertex_array(self, batch: _Batch, shaded: bool) -> moderngl.VertexArray:
         if shaded not in batch.vaos:
-            program = self._program(shaded, batch.textured, batch.colored, batch.specular,
-                                    any(batch.mirrored))
+            program = self._program(shaded, batch.textured, batch.colored, batch.specular)
             # Fields the program does not read are skipped as padding.
             fmt, names = [], []
             for name, field_format, size in _LAYOUT:
@@ -327,10 +318,7 @@ class FrameRenderer:
                 program["u_shininess"].value = float(material.shininess)
             if batch.textured:
                 program["u_uv_transform"].write(material.uv_transform.T.astype("f4").tobytes())
-                self._gpu_textures[id(material.texture)].use(0)
-                self._sampler(material.wrap).use(0)
-                if any(batch.mirrored):
-                    program["u_mirror"].value = tuple(float(m) for m in batch.mirrored)
+                self._gpu_textures[id(material.texture), material.wrap].use(0)
             culled = batch.closed_faces if self.cull_back_faces else 0
             if culled:
                 ctx.enable(moderngl.CULL_FACE)
@@ -374,8 +362,6 @@ class FrameRenderer:
             batch.ibo.release()
         for texture in self._gpu_textures.values():
             texture.release()
-        for sampler in self._samplers.values():
-            sampler.release()
         if self._read_fbo is not self._draw_fbo:
             self._read_fbo.release()
         self._draw_fbo.release()
