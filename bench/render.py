@@ -162,13 +162,15 @@ void main() {
 }
 """
 _GL_SRGB8_ALPHA8 = 0x8C43
-BARE_VARIANTS = ("same", "minimal")
+BARE_VARIANTS = ("same", "minimal", "depth")
 
 
 class BareLoop:
     """What one would write with moderngl alone: one VAO and one texture per material, one
     program with uniform switches, a 4x MSAA RGBA8 renderbuffer, a blit resolve and an RGB
-    read. ``variant`` is "same" or "minimal" (see the shaders above)."""
+    read. ``variant`` is "same" or "minimal" (see the shaders above), or "depth": a floor,
+    not a renderer: the triangles rasterised into the 4x MSAA depth buffer only, back faces
+    culled (for closed models), no colour, no texture, no resolve or readback."""
 
     def __init__(self, model: Any, normals: list[np.ndarray], width: int, height: int,
                  samples: int, variant: str = "same") -> None:
@@ -217,6 +219,8 @@ class BareLoop:
                                         ctx.depth_renderbuffer(size, samples=samples))
         self.resolved_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4)])
         self.background = (128 / 255.0,) * 3  # the scene's sRGB (128, 128, 128)
+        self.variant = variant
+        self._no_frame = np.zeros((height, width, 3), np.uint8)
 
     def _set(self, name: str, value: Any) -> None:
         if name in self.program:
@@ -237,6 +241,14 @@ class BareLoop:
         self._set("u_cos_outer", float(np.cos(np.radians(framing.cone_outer))))
         program["u_shaded"].value = shaded
         self.msaa_fbo.use()
+        if self.variant == "depth":
+            ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+            self.msaa_fbo.color_mask = (False, False, False, False)
+            self.msaa_fbo.clear(depth=1.0)
+            for vao, *_ in self.batches:
+                vao.render(moderngl.TRIANGLES)
+            ctx.finish()
+            return self._no_frame
         ctx.enable(moderngl.DEPTH_TEST)
         self.msaa_fbo.clear(*self.background, 1.0)
         for vao, material, specular, texture in self.batches:
@@ -371,9 +383,8 @@ def measure_fps(name: str, model: Any, normals: list[np.ndarray], blocks: int, t
         row: dict[str, Any] = {"ours_fps": median(ours), "ours_cpu_s_per_frame": median(ours_cpu),
                                "ours_blocks": ours, "same_draw_check": check}
         for v in peers:
-            key = {"same": "bare", "minimal": "bare_minimal", "pyrender": "pyrender"}[v]
-            ratio = {"same": "ratio", "minimal": "ratio_minimal",
-                     "pyrender": "pyrender_ratio"}[v]
+            key = {"same": "bare", "pyrender": "pyrender"}.get(v, f"bare_{v}")
+            ratio = {"same": "ratio", "pyrender": "pyrender_ratio"}.get(v, f"ratio_{v}")
             row[f"{key}_fps"] = median(fps[v])
             row[f"{key}_blocks"] = fps[v]
             row[ratio] = median(ratios[v])
@@ -665,6 +676,17 @@ def print_report(res: dict[str, Any]) -> None:
                 print(f"  {name:<20} {mode:<7} ours {fmt(row['ours_fps'])}, minimal "
                       f"{fmt(row['bare_minimal_fps'])} fps: ours/minimal "
                       f"{fmt(row['ratio_minimal'])} (cpu {fmt(row['cpu_ratio_minimal'])})")
+            print("The floor: the triangles rasterised into the 4x MSAA depth buffer alone, "
+                  "back faces culled (no colour, texture, resolve or readback), against the "
+                  "rate 3x pyrender asks")
+            for name, mode, row in minimal:
+                if "bare_depth_fps" not in row:
+                    continue
+                need = (f", {PYRENDER_TARGET:g}x pyrender needs "
+                        f"{fmt(PYRENDER_TARGET * row['pyrender_fps'])}"
+                        if row.get("pyrender_fps") else "")
+                print(f"  {name:<20} {mode:<7} depth only {fmt(row['bare_depth_fps'])} fps, "
+                      f"ours {fmt(row['ours_fps'])}{need}")
         for name, entry in fps.items():
             if entry.get("skipped"):
                 print(f"{name}: skipped ({entry['skipped']})")
@@ -755,7 +777,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", help="comma-separated subset of models to time "
                                          "(generated_250k and asset names)")
     parser.add_argument("--minimal-models", default="generated_250k",
-                        help="models also timed against the minimal bare loop (comma-separated)")
+                        help="models also timed against the minimal bare loop and the "
+                             "depth-only floor (comma-separated)")
     parser.add_argument("--blocks", type=int, help="alternating blocks per figure")
     parser.add_argument("--frames", type=int, help="timed frames per block")
     parser.add_argument("--child-pyrender", nargs=2, help=argparse.SUPPRESS)
