@@ -165,8 +165,10 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
         raise UsageError(f"unknown channel {channel!r}: choose y or rgb")
     ref_path = Path(reference)
     dist_paths = [Path(p) for p in dist_list]
-    ref_info = probe(ref_path, count_frames=True)
-    infos = [probe(p, count_frames=True) for p in dist_paths]
+    # Each probe is two short ffmpeg runs; overlapping them saves their start-up latency.
+    with ThreadPoolExecutor(max_workers=min(8, len(dist_paths) + 1)) as pool:
+        ref_info, *infos = pool.map(lambda p: probe(p, count_frames=True),
+                                    [ref_path, *dist_paths])
     warnings: list[str] = []
     for p, info in zip(dist_paths, infos, strict=True):
         if (info.width, info.height) != (ref_info.width, ref_info.height):
