@@ -69,6 +69,18 @@ _RGB_FMTS = {"rgb24", "bgr24", "rgba", "bgra", "argb", "abgr", "rgb0", "bgr0", "
 _PIPE_BYTES = 1 << 20
 
 
+def cpu_count() -> int:
+    """Cores this process may run on."""
+    return len(os.sched_getaffinity(0))
+
+
+def clip_bytes(path: Path) -> int:
+    """Size of a clip on disk: the file, or every frame of a PNG folder."""
+    if path.is_dir():
+        return sum(f.stat().st_size for f in path.glob("*.png"))
+    return path.stat().st_size
+
+
 def ffmpeg_exe() -> str:
     try:
         import imageio_ffmpeg
@@ -429,15 +441,16 @@ def _read_exact(stream: IO[bytes], buf: memoryview) -> int:
     return got
 
 
-def iter_frames(path: Path | str, kind: str = "y", *,
-                info: VideoInfo | None = None) -> Iterator[np.ndarray]:
+def iter_frames(path: Path | str, kind: str = "y", *, info: VideoInfo | None = None,
+                threads: int | None = None) -> Iterator[np.ndarray]:
     """Yield the frames of a clip one at a time, each its own array (a buffer is reused only
     once the caller has dropped every array that refers to it).
 
     ``kind="y"``: (H, W) luma — uint8 Y plane as stored for YUV clips, float32 BT.601 luma
     for RGB clips. ``kind="rgb"``: (H, W, 3) uint8 (YUV clips are converted by ffmpeg using
     the matrix they are tagged with). Decoding errors, including truncation, raise
-    RendererError naming the file and the frame where decoding broke.
+    RendererError naming the file and the frame where decoding broke. ``threads``: the
+    decoder's frame threads, by default one per core.
     """
     if kind not in ("y", "rgb"):
         raise ValueError(f"kind must be 'y' or 'rgb', got {kind!r}")
@@ -459,13 +472,9 @@ def iter_frames(path: Path | str, kind: str = "y", *,
     # -xerror alone misses corruption now and then: with frame threads the h264 decoder may
     # conceal a damaged slice and report success (1 run in 10 here). err_detect=explode
     # makes every detected error a decoding failure, in every run.
-    # One frame thread per core, not ffmpeg's default of one more: scoring runs two or more
-    # decoders at once, and the extra thread only adds switching (bench/score.py, PSNR
-    # alone: 3-5 % more frames/s on cheap-to-decode pairs, the same on a heavy one).
-    threads = str(len(os.sched_getaffinity(0)))
     cmd = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-xerror",
-           "-err_detect", "explode", "-threads", threads, *_input_args(path), "-map", "0:v:0",
-           *out_args, "-f", "rawvideo", "pipe:1"]
+           "-err_detect", "explode", "-threads", str(threads or cpu_count()),
+           *_input_args(path), "-map", "0:v:0", *out_args, "-f", "rawvideo", "pipe:1"]
     with tempfile.TemporaryFile() as err:
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, bufsize=0)

@@ -252,3 +252,22 @@ def test_zero_frame_clip(clips: dict, tmp_path: Path, capsys) -> None:
     empty.mkdir()
     code, _, err = _cli([str(empty), str(clips["ref"])], capsys)
     assert code == 1 and "no_frames: no frame_00000.png" in err
+
+
+def test_decoder_threads_follow_the_estimated_decoding_cost(tmp_path):
+    from renderer.metrics.score import decoder_threads
+    from renderer.video import VideoInfo
+
+    def clip(name: str, kb_per_frame: float, frames: int = 100) -> VideoInfo:
+        path = tmp_path / name
+        path.write_bytes(b"\0" * int(kb_per_frame * 1024 * frames))
+        return VideoInfo(path, 1920, 1080, frames, 30.0, "yuv420p", "h264")
+
+    # like clips share the cores evenly: one thread each on two cores, two on four
+    like = [clip("a.mp4", 10), clip("b.mp4", 12)]
+    assert decoder_threads(like, 2) == [1, 1]
+    assert decoder_threads(like, 4) == [2, 2]
+    # a clip ten times heavier to decode gets the cores the light one does not need
+    assert decoder_threads([clip("ref.mp4", 20), clip("noisy.mp4", 230)], 2) == [1, 2]
+    # never fewer than one thread, however many clips
+    assert decoder_threads([clip(f"{i}.mp4", 5) for i in range(6)], 2) == [1] * 6

@@ -18,7 +18,7 @@ from threadpoolctl import threadpool_limits
 
 from ..errors import RendererError, UsageError
 from ..progress import Progress
-from ..video import VideoInfo, iter_frames, probe
+from ..video import VideoInfo, clip_bytes, cpu_count, iter_frames, probe
 from .dct import video_dct_many
 from .msssim import min_size, msssim
 from .psnr import PSNR_CAP_DB, mse, psnr_from_mse
@@ -38,11 +38,30 @@ def _check_complete(path: Path, info: VideoInfo) -> None:
                             f"corrupt file")
 
 
-def _reader(path: Path, kind: str, info: VideoInfo, out: queue.Queue[Any],
+def decoder_threads(infos: Sequence[VideoInfo], cores: int) -> list[int]:
+    """Frame threads for clips decoded at once on ``cores``: shares of the cores in
+    proportion to each clip's estimated decoding cost, at least one thread each.
+
+    H.264 decoding costs a part that grows with the pixels and a part that grows with the
+    bits; on the development machine a 1080p frame costs ~2.8 ms plus ~0.1 ms per KB
+    (testsrc2 at 4-230 KB per frame), i.e. pixels count as ~0.013 bytes each. A clip that
+    dominates gets more than one thread; two like clips on two cores get one each, which
+    spares frame threading's switching (bench/score.py: PSNR alone 5-9 % faster on such
+    pairs than with a thread per core each, and as fast on a pair with one heavy clip).
+    """
+    costs = []
+    for info in infos:
+        per_frame = clip_bytes(info.path) / max(1, info.frames or 1)
+        costs.append(0.013 * info.width * info.height + per_frame)
+    total = sum(costs) or 1.0
+    return [max(1, round(cores * c / total)) for c in costs]
+
+
+def _reader(path: Path, kind: str, info: VideoInfo, threads: int, out: queue.Queue[Any],
             stop: threading.Event) -> None:
     """Decode ``path`` into ``out``; an exception or None marks the end."""
     try:
-        for frame in iter_frames(path, kind, info=info):
+        for frame in iter_frames(path, kind, info=info, threads=threads):
             while not stop.is_set():
                 try:
                     out.put(frame, timeout=0.1)
@@ -61,9 +80,10 @@ def _lockstep(paths: Sequence[Path], infos: Sequence[VideoInfo], kind: str, n: i
     """Yield lists of the i-th frame of every clip, for i < n; each clip decoded once, all
     in parallel (one ffmpeg process and one reader thread each)."""
     queues: list[queue.Queue[Any]] = [queue.Queue(maxsize=_READ_AHEAD) for _ in paths]
-    threads = [threading.Thread(target=_reader, args=(p, kind, info, q, stop), daemon=True,
+    decoding = decoder_threads(infos, cpu_count())
+    threads = [threading.Thread(target=_reader, args=(p, kind, info, k, q, stop), daemon=True,
                                 name=f"decode {p}")
-               for p, info, q in zip(paths, infos, queues, strict=True)]
+               for p, info, k, q in zip(paths, infos, decoding, queues, strict=True)]
     for t in threads:
         t.start()
     try:
