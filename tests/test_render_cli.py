@@ -309,6 +309,12 @@ def test_osmesa_backend_renders_like_egl(cube):
     a = next(iter(turntable_frames(model, "shaded", backend="egl", **options)))
     b = next(iter(turntable_frames(model, "shaded", backend="osmesa", **options)))
     assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
+    # Wrap modes are set through each backend's own GL entry points.
+    for material in model.materials:
+        material.wrap = ("mirror", "clamp")
+    a = next(iter(turntable_frames(model, "albedo", backend="egl", **options)))
+    b = next(iter(turntable_frames(model, "albedo", backend="osmesa", **options)))
+    assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
 
 
 @pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/assets is not beside the checkout")
