@@ -86,15 +86,21 @@ def closed_parts(model: Model, welded: Weld | None = None) -> list[np.ndarray]:
 
 def hull_points(model: Model) -> np.ndarray:
     """The vertices of the convex hull of the model's positions (float64): the points whose
-    projection bounds the model's in any view. All the distinct positions when they span
-    no volume (a flat model), for which qhull finds no hull."""
+    projection bounds the model's in any view.
+
+    A flat model spans no volume, so qhull runs with its input joggled (option QJ) by far
+    less than a pixel: each corner of the flat outline stays a hull vertex, which is all the
+    bound needs. All the distinct positions when even that fails (fewer than four).
+    """
     from scipy.spatial import ConvexHull, QhullError
 
     positions = np.concatenate([m.positions for m in model.meshes]).astype(np.float64)
-    try:
-        return positions[ConvexHull(positions).vertices]
-    except (QhullError, ValueError):  # flat, collinear or too few points
-        return np.unique(positions, axis=0)
+    for options in (None, "QJ"):
+        try:
+            return positions[ConvexHull(positions, qhull_options=options).vertices]
+        except (QhullError, ValueError):
+            continue
+    return np.unique(positions, axis=0)
 
 
 def welded_vertex_normals(model: Model, welded: Weld | None = None) -> list[np.ndarray]:

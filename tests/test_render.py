@@ -402,3 +402,17 @@ def test_culling_back_faces_of_closed_parts_changes_no_visible_pixel(mode):
     with _frame_renderer(_prepare(quad_model(None), None, None, None, False, SMALL),
                          "auto") as renderer:
         assert renderer.culled_fraction == 0.0
+
+
+def test_hull_points_of_a_flat_model_keep_its_outline():
+    from renderer.geometry import hull_points
+
+    n = 120
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-0.5, 0.5, n))
+    flat = np.c_[x.ravel(), y.ravel(), np.zeros(n * n)].astype(np.float32)
+    hull = hull_points(_mesh_model(flat, [[0, 1, 2]]))
+    assert len(hull) < len(flat) / 20  # not every point, although the model spans no volume
+    for corner in ([-1, -0.5, 0], [1, -0.5, 0], [1, 0.5, 0], [-1, 0.5, 0]):
+        assert np.abs(hull - corner).max(axis=1).min() < 1e-9
+    box = trimesh.creation.box()
+    assert len(hull_points(_mesh_model(box.vertices, box.faces))) == 8
