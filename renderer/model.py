@@ -47,6 +47,7 @@ def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
 
 
 WRAP_MODES = ("repeat", "clamp", "mirror")
+ALPHA_MODES = ("opaque", "mask", "blend")
 """Texture wrap modes: GL_REPEAT, GL_CLAMP_TO_EDGE and GL_MIRRORED_REPEAT."""
 
 
@@ -58,6 +59,11 @@ class Material:
     texture: Texture | None = None
     uv_transform: np.ndarray = field(default_factory=lambda: np.eye(3, dtype=np.float32))
     """3x3 matrix applied to (u, v, 1) in this module's UV convention before sampling."""
+    alpha_mode: str = "opaque"
+    """One of ALPHA_MODES: "mask" keeps a fragment only where its alpha (base colour x
+    texture x vertex colour) reaches ``alpha_cutoff``, as glTF's MASK; "blend" (glTF's BLEND,
+    OBJ's d < 1) is drawn opaque, with a warning: the stimuli are opaque renders."""
+    alpha_cutoff: float = 0.5
     wrap: tuple[str, str] = ("repeat", "repeat")
     """How the texture continues beyond [0, 1] along u and v (after ``uv_transform``):
     one of WRAP_MODES, as glTF's sampler wrapS/wrapT or MTL's ``-clamp on``."""

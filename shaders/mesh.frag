@@ -1,6 +1,7 @@
 #version 330
 // Specialised at compile time (see renderer/gl/draw.py): SHADED (else albedo mode, unlit),
-// TEXTURED, VERTEX_COLORS, SPECULAR (Blinn-Phong, only for materials with Ks > 0).
+// TEXTURED, VERTEX_COLORS, SPECULAR (Blinn-Phong, only for materials with Ks > 0),
+// ALPHA_MASK (glTF alphaMode MASK: fragments whose alpha is below the cutoff are dropped).
 // Shading is computed in linear light and encoded to sRGB (IEC 61966-2-1) here, into an 8-bit
 // target: the unorm conversion rounds to nearest, so albedo texels come back exactly.
 uniform vec4 u_base_color;      // linear RGBA factor (Kd, baseColorFactor)
@@ -26,6 +27,10 @@ uniform vec3 u_specular;        // linear Ks
 uniform float u_shininess;
 #endif
 
+#ifdef ALPHA_MASK
+uniform float u_alpha_cutoff;
+#endif
+
 out vec4 frag_color;
 
 vec3 encode_srgb(vec3 linear) {
@@ -36,13 +41,19 @@ vec3 encode_srgb(vec3 linear) {
 }
 
 void main() {
-    vec3 color = u_base_color.rgb;
+    vec4 albedo = u_base_color;
 #ifdef VERTEX_COLORS
-    color *= v_color.rgb;
+    albedo *= v_color;
 #endif
 #ifdef TEXTURED
-    color *= texture(u_texture, v_uv).rgb;
+    albedo *= texture(u_texture, v_uv);
 #endif
+#ifdef ALPHA_MASK
+    if (albedo.a < u_alpha_cutoff) {
+        discard;
+    }
+#endif
+    vec3 color = albedo.rgb;
 #ifdef SHADED
     // Two-sided lighting: a back face is lit as if its normal pointed at the viewer.
     vec3 n = normalize(v_normal_eye);

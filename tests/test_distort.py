@@ -655,6 +655,21 @@ def test_texture_wrap_modes_survive_writing(tmp_path):
     assert [m.wrap for m in back.materials] == [("clamp", "clamp"), ("repeat", "repeat")]
 
 
+def test_alpha_modes_survive_writing(tmp_path):
+    from renderer.distort.write import write_glb
+    from renderer.errors import RendererError
+
+    model = sphere_model(16, 8, materials=2)
+    model.materials[0].alpha_mode, model.materials[0].alpha_cutoff = "mask", 0.3
+    write_glb(model, tmp_path / "s.glb")
+    back = load(tmp_path / "s.glb")
+    assert [(m.alpha_mode, m.alpha_cutoff) for m in back.materials] == [("mask", 0.3),
+                                                                        ("opaque", 0.5)]
+    (tmp_path / "obj").mkdir()
+    with pytest.raises(RendererError, match="alpha cut-out .* which MTL cannot say"):
+        write_obj(model, tmp_path / "obj", "s")
+
+
 def test_vertex_colours_survive_an_obj_round_trip(tmp_path):
     rng = np.random.default_rng(4)
     model = sphere_model(16, 8, materials=1, textured=False)

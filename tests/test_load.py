@@ -897,3 +897,26 @@ def test_obj_vertex_colours_are_srgb_and_make_the_albedo(tmp_path: Path) -> None
     textured = load_model(tmp_path / "t.obj")
     assert textured.meshes[0].colors is None and textured.materials[0].texture is not None
     assert any("vertex colours ignored" in n for n in inspect_model(tmp_path / "t.obj")["notes"])
+
+
+def test_gltf_alpha_modes_and_obj_dissolve(tmp_path: Path) -> None:
+    write_png(tmp_path / "t.png", QUAD_IMAGE)
+    doc = quad_gltf(texture_uri="t.png")
+    (tmp_path / "opaque.gltf").write_text(json.dumps(doc))
+    assert load_model(tmp_path / "opaque.gltf").materials[0].alpha_mode == "opaque"
+    doc["materials"][0].update(alphaMode="MASK", alphaCutoff=0.25)
+    (tmp_path / "mask.gltf").write_text(json.dumps(doc))
+    mask = load_model(tmp_path / "mask.gltf").materials[0]
+    assert (mask.alpha_mode, mask.alpha_cutoff) == ("mask", 0.25)
+    doc["materials"][0].update(alphaMode="BLEND")
+    (tmp_path / "blend.gltf").write_text(json.dumps(doc))
+    assert load_model(tmp_path / "blend.gltf").materials[0].alpha_mode == "blend"
+    doc["materials"][0].update(alphaMode="GLASS")
+    (tmp_path / "odd.gltf").write_text(json.dumps(doc))
+    odd = load_model(tmp_path / "odd.gltf")
+    assert odd.materials[0].alpha_mode == "opaque"
+    assert any("alphaMode GLASS is not a glTF alpha mode" in w for w in odd.warnings)
+    # OBJ: "d" below 1 is dissolve, i.e. blending
+    assert load_model(write_quad_obj(tmp_path, "map_Kd tex.png\nd 0.5")).materials[
+        0].alpha_mode == "blend"
+    assert load_model(write_quad_obj(tmp_path)).materials[0].alpha_mode == "opaque"

@@ -416,3 +416,46 @@ def test_hull_points_of_a_flat_model_keep_its_outline():
         assert np.abs(hull - corner).max(axis=1).min() < 1e-9
     box = trimesh.creation.box()
     assert len(hull_points(_mesh_model(box.vertices, box.faces))) == 8
+
+
+def _half_alpha_quad(alpha_mode: str, alphas=(0, 255), cutoff: float = 0.5) -> Model:
+    """A quad whose texture is red, with alpha ``alphas[0]`` on its left half and
+    ``alphas[1]`` on its right half."""
+    image = np.zeros((8, 8, 4), np.uint8)
+    image[..., 0] = 255
+    image[:, :4, 3], image[:, 4:, 3] = alphas
+    model = quad_model(image)
+    material = model.materials[0]
+    material.alpha_mode, material.alpha_cutoff = alpha_mode, cutoff
+    return model
+
+
+def test_alpha_mask_drops_fragments_below_the_cutoff():
+    scene = load_scene(**{**SMALL, **dict(width=160, height=160)})
+    spots = np.array([[-0.25, 0.0, 0.0], [0.25, 0.0, 0.0]])  # left half, right half
+    red, background = (255, 0, 0), (128, 128, 128)
+
+    def colours(model: Model) -> list[tuple[int, ...]]:
+        frame = first_frame(model, width=160, height=160)
+        pixels = np.round(project(model, spots, scene)).astype(int)
+        return [tuple(int(c) for c in frame[r, col]) for col, r in pixels]
+
+    assert colours(_half_alpha_quad("mask")) == [background, red]
+    assert colours(_half_alpha_quad("mask", (102, 153))) == [background, red]  # 0.4, 0.6
+    assert colours(_half_alpha_quad("mask", (102, 153), cutoff=0.3)) == [red, red]
+    assert colours(_half_alpha_quad("opaque")) == [red, red]  # alpha ignored
+    assert colours(_half_alpha_quad("blend")) == [red, red]  # drawn opaque, with a warning
+
+
+def test_cut_outs_turn_culling_off_and_blending_is_reported():
+    from renderer.turntable import _frame_renderer, _prepare
+
+    sphere = split_along_seam(white_sphere(2))
+    sphere.materials[0].alpha_mode = "mask"
+    with _frame_renderer(_prepare(sphere, None, None, None, False, SMALL), "auto") as renderer:
+        assert renderer.culled_fraction == 0.0  # a cut-out shows the inside
+        assert renderer.warnings == []
+    sphere.materials[0].alpha_mode = "blend"
+    with _frame_renderer(_prepare(sphere, None, None, None, False, SMALL), "auto") as renderer:
+        assert renderer.culled_fraction == 1.0
+        assert any("semi-transparent" in w and "drawn opaque" in w for w in renderer.warnings)

@@ -98,6 +98,10 @@ def write_obj(model: Model, folder: Path, stem: str, *, pristine: set[int] = fro
             raise RendererError(
                 f"{folder / (stem + '.mtl')}: material {material.name!r} wraps its texture "
                 f"{'/'.join(material.wrap)}, which MTL cannot say; write a GLB")
+        if material.alpha_mode == "mask":
+            raise RendererError(
+                f"{folder / (stem + '.mtl')}: material {material.name!r} is an alpha cut-out "
+                "(glTF MASK), which MTL cannot say; write a GLB")
     files: list[str] = []
     taken: set[str] = {f"{stem}.obj".lower(), f"{stem}.mtl".lower()}
     texture_files: dict[int, str] = {}
@@ -263,7 +267,9 @@ def write_glb(model: Model, path: Path, *, pristine: set[int] = frozenset(),
             pbr["baseColorTexture"] = {"index": texture_index[id(material.texture),
                                                               material.wrap]}
         entry: dict = {"name": material.name, "pbrMetallicRoughness": pbr}
-        if color[3] < 1.0:
+        if material.alpha_mode == "mask":
+            entry.update(alphaMode="MASK", alphaCutoff=float(material.alpha_cutoff))
+        elif material.alpha_mode == "blend" or color[3] < 1.0:
             entry["alphaMode"] = "BLEND"
         materials.append(entry)
 

@@ -77,6 +77,8 @@ class _Batch:
     faces: int
     material: int
     textured: bool
+    masked: bool
+    """glTF alphaMode MASK: the shader drops fragments below the material's cutoff."""
     colored: bool
     specular: bool
     vaos: dict[bool, moderngl.VertexArray]
@@ -102,6 +104,14 @@ class FrameRenderer:
         self.textures: list[TextureRecord] = []
         self._programs: dict[tuple[bool, ...], moderngl.Program] = {}
         self._gpu_textures = self._upload_textures()
+        used = [self.model.materials[m.material] for m in model.meshes if len(m.faces)]
+        if any(material.alpha_mode == "mask" for material in used):
+            # A cut-out shows what lies behind it, back faces of closed parts included.
+            closed_faces = [np.zeros_like(c) for c in closed_faces]
+        for material in {id(m): m for m in used if m.alpha_mode == "blend"}.values():
+            self.warnings.append(f"material {material.name!r} is semi-transparent (alpha "
+                                 f"{float(material.base_color[3]):g} or glTF BLEND): drawn "
+                                 "opaque")
         self._batches = [self._upload_mesh(i, n, c)
                          for i, (n, c) in enumerate(zip(normals, closed_faces, strict=True))]
         self._make_framebuffers()
@@ -187,14 +197,15 @@ class FrameRenderer:
             ibo=self.ctx.buffer(np.ascontiguousarray(
                 mesh.faces[np.argsort(~closed, kind="stable")], dtype=np.uint32)),
             closed_faces=int(closed.sum()), faces=len(mesh.faces),
-            material=mesh.material, textured=textured, colored=mesh.colors is not None,
+            material=mesh.material, textured=textured,
+            masked=material.alpha_mode == "mask", colored=mesh.colors is not None,
             specular=specular, vaos={})
 
-    def _program(self, shaded: bool, textured: bool, colored: bool,
-                 specular: bool) -> moderngl.Program:
-        key = (shaded, textured, colored, specular and shaded)
+    def _program(self, shaded: bool, textured: bool, colored: bool, specular: bool,
+                 masked: bool) -> moderngl.Program:
+        key = (shaded, textured, colored, specular and shaded, masked)
         if key not in self._programs:
-            names = ("SHADED", "TEXTURED", "VERTEX_COLORS", "SPECULAR")
+            names = ("SHADED", "TEXTURED", "VERTEX_COLORS", "SPECULAR", "ALPHA_MASK")
             defines = "".join(f"#define {n}\n" for n, on in zip(names, key, strict=True) if on)
 
             def source(name: str) -> str:
@@ -214,7 +225,8 @@ class FrameRenderer:
 
     def _vertex_array(self, batch: _Batch, shaded: bool) -> moderngl.VertexArray:
         if shaded not in batch.vaos:
-            program = self._program(shaded, batch.textured, batch.colored, batch.specular)
+            program = self._program(shaded, batch.textured, batch.colored, batch.specular,
+                                    batch.masked)
             # Fields the program does not read are skipped as padding.
             fmt, names = [], []
             for name, field_format, size in _LAYOUT:
@@ -313,6 +325,8 @@ class FrameRenderer:
                     program[name].write(data)
             material = self.model.materials[batch.material]
             program["u_base_color"].value = tuple(float(c) for c in material.base_color)
+            if batch.masked:
+                program["u_alpha_cutoff"].value = float(material.alpha_cutoff)
             if batch.specular and shaded:
                 program["u_specular"].value = tuple(float(c) for c in material.specular)
                 program["u_shininess"].value = float(material.shininess)

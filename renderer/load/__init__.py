@@ -149,6 +149,10 @@ def inspect_model(
             "specular": [round(float(x), 6) for x in mat.specular],
             "shininess": float(mat.shininess),
         }
+        if mat.alpha_mode != "opaque":
+            entry["alpha_mode"] = mat.alpha_mode
+            if mat.alpha_mode == "mask":
+                entry["alpha_cutoff"] = mat.alpha_cutoff
         if mat.texture is not None and mat.wrap != ("repeat", "repeat"):
             entry["wrap"] = list(mat.wrap)
         if not np.allclose(mat.uv_transform, np.eye(3)):

@@ -376,6 +376,14 @@ def load_gltf(
         tex, factor, name = base_info(mi)
         factor = (list(factor) + [1.0, 1.0, 1.0, 1.0])[:4]
         mat = Material(name=name, base_color=np.asarray(factor, np.float32))
+        if mi >= 0:
+            mode = str(gl_materials[mi].get("alphaMode", "OPAQUE")).lower()
+            if mode not in ("opaque", "mask", "blend"):
+                warnings.append(f"{path}: material {name!r} alphaMode {mode.upper()} is not "
+                                "a glTF alpha mode; rendering it opaque")
+                mode = "opaque"
+            mat.alpha_mode = mode
+            mat.alpha_cutoff = float(gl_materials[mi].get("alphaCutoff", 0.5))
         inf = GltfMaterialInfo()
         if override is not None:
             mat.texture = override

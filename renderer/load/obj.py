@@ -402,7 +402,8 @@ def _material(
     # d is opacity; Tr is ignored because writers disagree on its sense (MeshLab writes
     # "Tr 1" for opaque materials, others write it as 1 - d).
     alpha = float(mm.d) if mm is not None and mm.d is not None else 1.0
-    mat = Material(name=name, base_color=np.array([*rgb, alpha], np.float32))
+    mat = Material(name=name, base_color=np.array([*rgb, alpha], np.float32),
+                   alpha_mode="blend" if alpha < 1.0 else "opaque")
     if mm is not None:
         inf.mtl_file = str(mm.mtl_file) if mm.mtl_file else None
         if mm.ks is not None and not mm.pbr:
