@@ -911,6 +911,10 @@ def test_gltf_alpha_modes_and_obj_dissolve(tmp_path: Path) -> None:
     doc["materials"][0].update(alphaMode="BLEND")
     (tmp_path / "blend.gltf").write_text(json.dumps(doc))
     assert load_model(tmp_path / "blend.gltf").materials[0].alpha_mode == "blend"
+    doc["materials"][0]["extensions"] = {"KHR_materials_unlit": {}}
+    (tmp_path / "unlit.gltf").write_text(json.dumps(doc))
+    assert any("KHR_materials_unlit is lit in shaded mode" in n
+               for n in inspect_model(tmp_path / "unlit.gltf")["notes"])
     doc["materials"][0].update(alphaMode="GLASS")
     (tmp_path / "odd.gltf").write_text(json.dumps(doc))
     odd = load_model(tmp_path / "odd.gltf")

@@ -384,6 +384,10 @@ def load_gltf(
                 mode = "opaque"
             mat.alpha_mode = mode
             mat.alpha_cutoff = float(gl_materials[mi].get("alphaCutoff", 0.5))
+            if "KHR_materials_unlit" in gl_materials[mi].get("extensions", {}):
+                notes.append(f"material {name!r}: KHR_materials_unlit is lit in shaded mode "
+                             "like every material (the protocol's spot light); albedo mode "
+                             "shows it unlit")
         inf = GltfMaterialInfo()
         if override is not None:
             mat.texture = override
