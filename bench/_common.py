@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from renderer.load.gltf import SAMPLER_WRAP  # noqa: E402
+from renderer.load.gltf import SAMPLER_ENUM, SAMPLER_WRAP  # noqa: E402
 from renderer.model import Material, Mesh, Model, Texture  # noqa: E402
 
 GENERATED_NAME = "generated_250k"
@@ -206,9 +206,6 @@ def machine_description() -> dict[str, object]:
     return info
 
 
-_SAMPLER_ENUM = {mode: enum for enum, mode in SAMPLER_WRAP.items()}
-
-
 def save_model_npz(model: Model, normals: list[np.ndarray], path: Path) -> None:
     """Write the arrays of ``model`` (and the normals our renderer uses) to one .npz file.
 
@@ -227,7 +224,7 @@ def save_model_npz(model: Model, normals: list[np.ndarray], path: Path) -> None:
         arrays[f"material{i}_texture"] = np.array(
             texture_index.get(id(material.texture), -1) if material.texture else -1)
         # as glTF sampler enums, which pyrender's Sampler takes
-        arrays[f"material{i}_wrap"] = np.array([_SAMPLER_ENUM[w] for w in material.wrap])
+        arrays[f"material{i}_wrap"] = np.array([SAMPLER_ENUM[w] for w in material.wrap])
     for i, (mesh, normal) in enumerate(zip(model.meshes, normals, strict=True)):
         arrays[f"mesh{i}_positions"] = mesh.positions
         arrays[f"mesh{i}_faces"] = mesh.faces

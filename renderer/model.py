@@ -46,9 +46,7 @@ def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
-WRAP_MODES = ("repeat", "clamp", "mirror")
 ALPHA_MODES = ("opaque", "mask", "blend")
-"""Texture wrap modes: GL_REPEAT, GL_CLAMP_TO_EDGE and GL_MIRRORED_REPEAT."""
 
 
 @dataclass
@@ -66,7 +64,8 @@ class Material:
     alpha_cutoff: float = 0.5
     wrap: tuple[str, str] = ("repeat", "repeat")
     """How the texture continues beyond [0, 1] along u and v (after ``uv_transform``):
-    one of WRAP_MODES, as glTF's sampler wrapS/wrapT or MTL's ``-clamp on``."""
+    "repeat", "clamp" (to the edge texel) or "mirror" (mirrored repeat), as glTF's sampler
+    wrapS/wrapT or MTL's ``-clamp on``."""
     specular: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
     """Linear Ks; Blinn-Phong highlights are drawn only where it is non-zero."""
     shininess: float = 0.0

@@ -19,12 +19,11 @@ import numpy as np
 from PIL import Image
 
 from ..errors import RendererError
-from ..load.gltf import SAMPLER_WRAP
+from ..load.gltf import SAMPLER_ENUM
 from ..model import Material, Mesh, Model, Texture, linear_to_srgb
 from ._geometry import weld
 from .texture import EncodedTexture
 
-_GLTF_WRAP = {mode: enum for enum, mode in SAMPLER_WRAP.items()}
 _MTL_WRAPS = (("repeat", "repeat"), ("clamp", "clamp"))  # no option, "-clamp on"
 
 
@@ -250,8 +249,8 @@ def write_glb(model: Model, path: Path, *, pristine: set[int] = frozenset(),
             texture_names[id(tex)] = f"{path.name}#image{len(images) - 1}"
         if material.wrap not in sampler_index:
             samplers.append({"magFilter": 9729, "minFilter": 9987,
-                             "wrapS": _GLTF_WRAP[material.wrap[0]],
-                             "wrapT": _GLTF_WRAP[material.wrap[1]]})
+                             "wrapS": SAMPLER_ENUM[material.wrap[0]],
+                             "wrapT": SAMPLER_ENUM[material.wrap[1]]})
             sampler_index[material.wrap] = len(samplers) - 1
         key = (id(tex), material.wrap)
         if key not in texture_index:

@@ -261,12 +261,15 @@ class FrameRenderer:
         self._background[:] = np.array(self.scene.background, np.uint8)
 
     def _swept_region(self, framing: Framing) -> tuple[int, int, int, int]:
-        """Where the model can appear at any angle for this camera, computed once per camera."""
+        """Where the model can appear at any angle for this camera, computed once per camera.
+
+        The farthest reach from the centre and from the axis, and the span along the axis,
+        are all attained at vertices of the convex hull, so the hull stands in for the model.
+        """
         key = np.concatenate([framing.center, framing.eye, [framing.fov_y, framing.aspect]])
         cache_key = key.tobytes() + framing.up.encode()
         if cache_key not in self._regions:
-            offsets = np.concatenate([m.positions for m in self.model.meshes]).astype(
-                np.float64) - framing.center
+            offsets = self._hull - framing.center
             if not len(offsets):
                 return 0, 0, self.width, self.height
             up = up_vector(framing.up)

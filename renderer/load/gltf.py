@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import RendererError
-from ..model import Material, Mesh, Model, Texture
+from ..model import ALPHA_MODES, Material, Mesh, Model, Texture
 from .images import TextureError, decode_image
 
 _COMPONENT = {
@@ -378,7 +378,7 @@ def load_gltf(
         mat = Material(name=name, base_color=np.asarray(factor, np.float32))
         if mi >= 0:
             mode = str(gl_materials[mi].get("alphaMode", "OPAQUE")).lower()
-            if mode not in ("opaque", "mask", "blend"):
+            if mode not in ALPHA_MODES:
                 warnings.append(f"{path}: material {name!r} alphaMode {mode.upper()} is not "
                                 "a glTF alpha mode; rendering it opaque")
                 mode = "opaque"
@@ -422,6 +422,7 @@ def load_gltf(
 
 # glTF 2.0 sampler.wrapS / wrapT values (GL enums); REPEAT when absent.
 SAMPLER_WRAP = {10497: "repeat", 33071: "clamp", 33648: "mirror"}
+SAMPLER_ENUM = {mode: enum for enum, mode in SAMPLER_WRAP.items()}
 
 
 def _sampler_wrap(rd: _Reader, sampler: Any, warnings: list[str]) -> tuple[str, str]:

@@ -266,6 +266,7 @@ def load_obj(
 
     for mesh in meshes:
         mat = materials[mesh.material]
+        mm = defined.get(mat.name)
         if mat.texture is not None and mesh.uvs is None and override is None:
             warnings.append(
                 f"{path}: material {mat.name!r} has a texture but its faces have no "
@@ -273,10 +274,8 @@ def load_obj(
             )
             # One batch per material in OBJ, so dropping the texture affects only this mesh.
             mat.texture = None
-            mm = defined.get(mat.name)
             if mm is None or mm.kd is None:
                 mat.base_color[:3] = DEFAULT_KD
-        mm = defined.get(mat.name)
         if mesh.colors is not None and mat.texture is not None:
             # As Blender's importer: a textured material shows its texture; the colours
             # (often the scanner's, from which the texture was made) would darken it.

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import queue
 import sys
 import threading
@@ -222,7 +221,7 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
             warn(w)
 
     kind = "y" if channel == "y" else "rgb"
-    workers = max(1, workers or os.cpu_count() or 1)
+    workers = max(1, workers or cpu_count())
     per_frame: list[list[dict[str, float]]] = [[] for _ in dist_paths]
     stop = threading.Event()
     paths = [ref_path, *dist_paths]
