@@ -7,17 +7,17 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 from scipy.signal import correlate2d
 
 from renderer.io.decode import rgb_to_luma
+from renderer.metrics.video.changes import find_changes
 from renderer.metrics.video.dct import video_dct_many
 from renderer.metrics.video.msssim import msssim, msssim_counted
 from renderer.metrics.video.psnr import mse
-from renderer.metrics.video.score import _frame_scores, _row_bands
+from renderer.metrics.video.score import _frame_scores
 
 
 def _msssim_definition(a: np.ndarray, b: np.ndarray) -> float:
@@ -116,10 +116,9 @@ def test_dct_and_psnr_skipping_are_the_full_computation(name, a, b) -> None:
     np.testing.assert_allclose(skipped, full, rtol=1e-12, atol=0)
     # several distorted frames against one reference equal each pair on its own
     assert skipped == [video_dct_many(a, [o])[0] for o in others]
-    changed = cv2.compare(a, b, cv2.CMP_NE)
-    assert mse(a, b, rows=_row_bands(changed)) == mse(a, b)  # integer sums: exact
+    assert mse(a, b, rows=find_changes(a, b).row_bands()) == mse(a, b)  # integer sums: exact
     fa, fb = a.astype(np.float32) * np.float32(0.7), b.astype(np.float32) * np.float32(0.7)
-    assert mse(fa, fb, rows=_row_bands(cv2.compare(fa, fb, cv2.CMP_NE))) == pytest.approx(
+    assert mse(fa, fb, rows=find_changes(fa, fb).row_bands()) == pytest.approx(
         mse(fa, fb), rel=1e-12, abs=0)
 
 

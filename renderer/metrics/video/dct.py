@@ -24,6 +24,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from renderer.metrics.video.changes import BLOCK, blocks_changed
+
 # ISO/IEC 13818-2 (MPEG-2 video), 6.3.11: default intra_quantiser_matrix, rows = vertical
 # frequency u, columns = horizontal frequency v (the same as MPEG-1, ISO/IEC 11172-2 2.4.3.2).
 MPEG2_INTRA_QUANT = np.array([
@@ -37,7 +39,6 @@ MPEG2_INTRA_QUANT = np.array([
     [27, 29, 35, 38, 46, 56, 69, 83],
 ], dtype=np.float64)
 
-BLOCK = 8
 DC_REF = 1024.0  # DC of a mid-grey (128) block in the orthonormal 8x8 DCT: 8 x 128
 EXPONENT = 0.65
 DC_MIN = 1.0
@@ -57,14 +58,14 @@ def dct_matrix(n: int = BLOCK) -> np.ndarray:
 
 
 def _coefficient_matrix(qmatrix: np.ndarray, q_norm: float) -> np.ndarray:
-    """(64, 64) float32 M such that a row-major flattened 8x8 block b times M is the
+    """(64, 64) float64 M such that a row-major flattened 8x8 block b times M is the
     flattened D b D^T with each AC coefficient already weighted by q_norm / Q(u, v), and the
     DC coefficient left as it is (it sets the block's scale). Both 1-D passes and the
     weighting are one (blocks x 64) @ (64 x 64) product, which BLAS runs far better than
-    8-wide ones."""
+    8-wide ones. Float64 (see _ROWS; about 2x the float32 product's time)."""
     weight = (q_norm / np.asarray(qmatrix, dtype=np.float64)).ravel()
     weight[0] = 1.0
-    return (np.kron(dct_matrix(), dct_matrix()).T * weight[None, :]).astype(np.float32)
+    return np.kron(dct_matrix(), dct_matrix()).T * weight[None, :]
 
 
 _PLAIN_DCT = _coefficient_matrix(np.full((BLOCK, BLOCK), 1.0), 1.0)
@@ -79,12 +80,12 @@ def _blocks(frame: np.ndarray) -> tuple[np.ndarray, int, int]:
 
 
 def block_dct(frame: np.ndarray) -> np.ndarray:
-    """Orthonormal 8x8 DCT of every whole block: float32 array (Hb, Wb, 8, 8) indexed
+    """Orthonormal 8x8 DCT of every whole block: float64 array (Hb, Wb, 8, 8) indexed
     [block row, block column, u, v]. A partial block row/column at the bottom/right edge
     is ignored (frames whose sides are multiples of 8 lose nothing)."""
     blocks, hb, wb = _blocks(frame)
-    gather, out = (np.empty((hb * wb, BLOCK * BLOCK), np.float32) for _ in range(2))
-    return np.matmul(_gather(blocks, None, gather), _PLAIN_DCT, out=out).reshape(
+    gather, out = (np.empty((-(-hb * wb // _ROWS) * _ROWS, BLOCK * BLOCK)) for _ in range(2))
+    return np.matmul(_gather(blocks, None, gather), _PLAIN_DCT, out=out)[: hb * wb].reshape(
         hb, wb, BLOCK, BLOCK)
 
 
@@ -96,59 +97,48 @@ def jnd(frame: np.ndarray, **params: Any) -> np.ndarray:
     q_norm.
     """
     blocks, hb, wb = _blocks(frame)
-    gather, out = (np.empty((hb * wb, BLOCK * BLOCK), np.float32) for _ in range(2))
+    gather, out = (np.empty((-(-hb * wb // _ROWS) * _ROWS, BLOCK * BLOCK)) for _ in range(2))
     matrix = _coefficient_matrix(params.pop("qmatrix", MPEG2_INTRA_QUANT),
                                  params.pop("q_norm", Q_NORM))
-    return _jnd_of(_gather(blocks, None, gather), out, matrix, **params).reshape(
+    return _jnd_of(_gather(blocks, None, gather), out, matrix, **params)[: hb * wb].reshape(
         hb, wb, BLOCK, BLOCK)
 
 
-_ROWS = 64  # a subset of blocks is transformed in multiples of this many rows
-_STRIP_BLOCKS = 8  # block rows per strip: a strip's coefficients (~0.5 MB) stay in L2 cache
+# OpenBLAS's float64 product computes a row the same way wherever it sits in the matrix,
+# provided the row count is a multiple of 8 (measured on random subsets, 1-4096 rows, one
+# thread or several); at other counts a few rows round differently, and its float32 product
+# rounds rows by position whatever the count. So every product here is float64 with its
+# rows padded to a multiple of _ROWS: a block's JNDs do not depend on which other blocks
+# are transformed with it, and transforming only the changed blocks is exact.
+_ROWS = 8
+_CHUNK = 1024  # blocks per chunk, at most: a chunk's coefficients (0.5 MB) stay in L2 cache
 _scratch = threading.local()
 
 
-def _strip_work(blocks_per_strip: int) -> np.ndarray:
-    """This thread's three work arrays (gather, JND ref, JND dist) for strips of
-    ``blocks_per_strip`` blocks, reused from frame to frame: fresh half-megabyte arrays would
-    be mapped anew by glibc and page-fault on every strip."""
+def _chunk_work(blocks: int) -> np.ndarray:
+    """This thread's three work arrays (gather, JND ref, JND dist) of ``blocks`` rows,
+    reused from frame to frame: fresh half-megabyte arrays would be mapped anew by glibc
+    and page-fault on every chunk."""
+    blocks = -(-blocks // _ROWS) * _ROWS
     work = getattr(_scratch, "work", None)
-    if work is None or work.shape[1] != blocks_per_strip + _ROWS:
-        work = _scratch.work = np.empty((3, blocks_per_strip + _ROWS, BLOCK * BLOCK),
-                                        np.float32)
+    if work is None or work.shape[1] < blocks:
+        work = _scratch.work = np.empty((3, blocks, BLOCK * BLOCK))
     return work
 
 
-def changed_blocks(reference: np.ndarray, distorted: np.ndarray,
-                   changed: np.ndarray | None = None) -> np.ndarray:
-    """(Hb, Wb) bool: the whole 8x8 blocks in which any sample differs (``changed``:
-    ``cv2.compare(reference, distorted, cv2.CMP_NE)`` if the caller has it)."""
-    hb, wb = reference.shape[0] // BLOCK, reference.shape[1] // BLOCK
-    rows, cols = hb * BLOCK, wb * BLOCK
-    if changed is None:
-        changed = cv2.compare(reference, distorted, cv2.CMP_NE)
-    diff = changed[:rows, :cols]
-    # INTER_AREA by an integer factor is the block mean: > 0 exactly when a sample differs
-    # (one 255 among 64 averages to 4)
-    return cv2.resize(diff, (wb, hb), interpolation=cv2.INTER_AREA) > 0
-
-
 def _gather(blocks: np.ndarray, picked: np.ndarray | None, gather: np.ndarray) -> np.ndarray:
-    """(Hb, 8, Wb, 8) ``blocks`` as float32 rows of 64, all of them or those ``picked``
-    (a flat index into Hb x Wb), into ``gather``."""
+    """(Hb, 8, Wb, 8) ``blocks`` as float64 rows of 64, all of them or those ``picked``
+    (a flat index into Hb x Wb), into ``gather``, then zero rows up to a multiple of _ROWS
+    (see there)."""
     hb, _, wb, _ = blocks.shape
-    if picked is None:
-        rows = gather[: hb * wb]
-        np.copyto(rows.reshape(hb, wb, BLOCK, BLOCK), blocks.transpose(0, 2, 1, 3),
-                  casting="unsafe")
-        return rows
-    # BLAS computes a row the same way wherever it sits in a matrix, except in its
-    # small-matrix kernels: zero rows up to a multiple of _ROWS keep a subset of blocks
-    # bit for bit equal to the same blocks transformed with all the others.
-    n = len(picked)
+    n = hb * wb if picked is None else len(picked)
     rows = gather[: -(-n // _ROWS) * _ROWS]
-    chosen = blocks.transpose(0, 2, 1, 3)[picked // wb, picked % wb]
-    np.copyto(rows[:n].reshape(-1, BLOCK, BLOCK), chosen, casting="unsafe")
+    if picked is None:
+        np.copyto(rows[:n].reshape(hb, wb, BLOCK, BLOCK), blocks.transpose(0, 2, 1, 3),
+                  casting="unsafe")
+    else:
+        chosen = blocks.transpose(0, 2, 1, 3)[picked // wb, picked % wb]
+        np.copyto(rows[:n].reshape(-1, BLOCK, BLOCK), chosen, casting="unsafe")
     rows[n:] = 0.0
     return rows
 
@@ -156,9 +146,8 @@ def _gather(blocks: np.ndarray, picked: np.ndarray | None, gather: np.ndarray) -
 def _jnd_of(rows: np.ndarray, out: np.ndarray, matrix: np.ndarray, *, dc_ref: float = DC_REF,
             exponent: float = EXPONENT, dc_min: float = DC_MIN) -> np.ndarray:
     flat = np.matmul(rows, matrix, out=out[: len(rows)])
-    dc = np.maximum(flat[:, 0].astype(np.float64), dc_min)
-    scale = (dc ** (exponent - 1.0) / dc_ref ** exponent).astype(np.float32)
-    flat *= scale[:, None]
+    dc = np.maximum(flat[:, 0], dc_min)
+    flat *= (dc ** (exponent - 1.0) / dc_ref ** exponent)[:, None]
     flat[:, 0] = 0.0  # DC is not compared
     return flat
 
@@ -173,10 +162,10 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
     ``mean_weight * mean(D) + max_weight * max(D)``. A block identical in both frames has
     D = 0: it adds nothing to the sum and cannot raise the maximum, so with ``skip`` only
     the blocks in which a sample differs are transformed (``changed``: each pair's
-    ``changed_blocks``, computed here if not given); the mean still divides by every AC
-    coefficient of the frame. The frame is processed in strips of block rows, the
-    reference's JNDs computed once per strip for all distorted frames: whole-frame
-    coefficient arrays would not fit in cache.
+    ``Changes.blocks``, computed here if not given), in chunks of whole block rows
+    (about _CHUNK blocks) from which the changed blocks are gathered; the mean still
+    divides by every AC coefficient of the frame. The reference's JNDs are computed once
+    per chunk for all distorted frames.
     """
     for d in distorted:
         if d.shape != reference.shape:
@@ -185,36 +174,37 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
     ref_blocks, hb, wb = _blocks(reference)
     dist_blocks = [_blocks(d)[0] for d in distorted]
     if skip and changed is None:
-        changed = [changed_blocks(reference, d) for d in distorted]
-    gather, jnd_ref, jnd_dist = _strip_work(_STRIP_BLOCKS * wb)
+        changed = [blocks_changed(cv2.compare(reference, d, cv2.CMP_NE)) for d in distorted]
+    # chunks of whole block rows: a chunk whose blocks all changed is copied as one slice
+    step = max(1, _CHUNK // wb)
+    gather, jnd_ref, jnd_dist = _chunk_work(step * wb)
     matrix = _coefficient_matrix(jnd_params.pop("qmatrix", MPEG2_INTRA_QUANT),
                                  jnd_params.pop("q_norm", Q_NORM))
     sums = [0.0] * len(distorted)
     peaks = [0.0] * len(distorted)
-    for b0 in range(0, hb, _STRIP_BLOCKS):
-        rows = slice(b0, b0 + _STRIP_BLOCKS)
-        if skip:
-            assert changed is not None
-            own = [c[rows].reshape(-1) for c in changed]
-            union = np.logical_or.reduce(own)
-            if not union.any():
+    union = np.logical_or.reduce(changed) if skip and changed is not None else None
+    for r0 in range(0, hb, step):
+        r1 = min(hb, r0 + step)
+        picked = None
+        if union is not None:
+            picked = np.flatnonzero(union[r0:r1])
+            if not picked.size:
                 continue
-            picked = None if union.all() else np.flatnonzero(union)
-        else:
-            own, picked = None, None
-        ref = _jnd_of(_gather(ref_blocks[rows], picked, gather), jnd_ref, matrix,
-                      **jnd_params)
-        if picked is not None:
-            ref = ref[: len(picked)]
+            if picked.size == (r1 - r0) * wb:
+                picked = None
+        ref = _jnd_of(_gather(ref_blocks[r0:r1], picked, gather), jnd_ref, matrix,
+                      **jnd_params)[: (r1 - r0) * wb if picked is None else len(picked)]
         for k, blocks in enumerate(dist_blocks):
-            mine = picked
-            ref_k = ref
-            if own is not None and len(distorted) > 1 and not np.array_equal(own[k], union):
-                mine = np.flatnonzero(own[k])
-                if not mine.size:
-                    continue
-                ref_k = ref[np.flatnonzero(own[k][union])] if picked is not None else ref[mine]
-            dist = _jnd_of(_gather(blocks[rows], mine, gather), jnd_dist, matrix,
+            mine, ref_k = picked, ref
+            if changed is not None and len(distorted) > 1:
+                own = changed[k][r0:r1].reshape(-1)
+                in_mine = own if picked is None else own[picked]
+                if not in_mine.all():
+                    mine = np.flatnonzero(own)
+                    if not mine.size:
+                        continue
+                    ref_k = ref[in_mine]
+            dist = _jnd_of(_gather(blocks[r0:r1], mine, gather), jnd_dist, matrix,
                            **jnd_params)[: len(ref_k)]
             # sum and maximum of |ref - dist| without writing the difference out
             sums[k] += cv2.norm(ref_k, dist, cv2.NORM_L1)

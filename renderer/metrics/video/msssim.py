@@ -38,13 +38,15 @@ import threading
 import cv2
 import numpy as np
 
+from renderer.metrics.video.changes import rows_changed
+
 WEIGHTS = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333)
 WINDOW = 11
 SIGMA = 1.5
 K1, K2, L = 0.01, 0.03, 255.0
 # Input types OpenCV's arithmetic takes as they are (8-bit frames are exact in float32 too).
 _OPENCV_INPUTS = {np.dtype(np.uint8), np.dtype(np.float32), np.dtype(np.float64)}
-_STRIP = 64  # output rows per strip: the maps of a strip fit in a 2 MB L2 cache
+_STRIP = 128  # output rows per strip: the maps of a strip fit in a 2 MB L2 cache
 _TILE = 64  # output columns per tile: skipping's unit, a multiple of the SIMD width
 _U_NEAR = 16.0  # a strip's u centre closer than this to the pair's mean is not applied
 _V_STEP = 8.0  # v centres are multiples of this: tiles with small changes share the centre 0
@@ -107,14 +109,6 @@ def _mask(shape: tuple[int, int]) -> np.ndarray:
     mask = masks[shape]
     mask.fill(0)
     return mask
-
-
-def rows_changed(changed: np.ndarray) -> np.ndarray:
-    """Which rows of a uint8 change map hold a non-zero sample (read as 8-byte words
-    where the rows allow: OpenCV's reduce to a column is far slower)."""
-    if changed.shape[1] % 8 == 0 and changed.flags.c_contiguous:
-        return changed.view(np.uint64).any(axis=1)
-    return changed.any(axis=1)
 
 
 def _work(count: int, rows: int, width: int, dtype: type) -> list[np.ndarray]:

@@ -21,8 +21,9 @@ from renderer.core.parallel import cpu_count
 from renderer.core.progress import Progress
 from renderer.io.decode import VideoInfo, clip_bytes, iter_frames, probe
 from renderer.metrics.registry import metric_names
-from renderer.metrics.video.dct import changed_blocks, video_dct_many
-from renderer.metrics.video.msssim import min_size, msssim_counted, rows_changed
+from renderer.metrics.video.changes import find_changes
+from renderer.metrics.video.dct import video_dct_many
+from renderer.metrics.video.msssim import min_size, msssim_counted
 from renderer.metrics.video.psnr import PSNR_CAP_DB, mse, psnr_from_mse
 
 METRICS = metric_names("video")
@@ -117,13 +118,6 @@ def _planes(frame: np.ndarray, channel: str) -> list[np.ndarray]:
     return [frame] if channel == "y" else list(cv2.split(frame))
 
 
-def _row_bands(changed: np.ndarray) -> list[tuple[int, int]]:
-    """Runs [start, stop) of the rows in which a sample differs."""
-    rows = rows_changed(changed)
-    edges = np.flatnonzero(np.diff(np.concatenate(([False], rows, [False]))))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
-
-
 def _frame_scores(ref: np.ndarray, dists: list[np.ndarray], metrics: Sequence[str],
                   channel: str) -> list[dict[str, float]]:
     """All metrics of one frame index for every distorted clip; rgb = mean over channels.
@@ -133,35 +127,33 @@ def _frame_scores(ref: np.ndarray, dists: list[np.ndarray], metrics: Sequence[st
     difference, Video-DCT transforms only the blocks that differ. The ``skipped_*`` values
     count what was left out (identical input, exactly accounted for).
     """
+    # PSNR alone compares nothing first: the comparison costs as much as its sum does
     skipping = "msssim" in metrics or "dct" in metrics
     per_plane: list[list[dict[str, float]]] = [[] for _ in dists]
     dist_planes = [_planes(d, channel) for d in dists]
     for c, rplane in enumerate(_planes(ref, channel)):
         dplanes = [planes[c] for planes in dist_planes]
-        changed = [cv2.compare(rplane, d, cv2.CMP_NE) for d in dplanes] if skipping else None
-        blocks = None
+        changes = [find_changes(rplane, d) if skipping else None for d in dplanes]
         dct_values = None
         if "dct" in metrics:
-            assert changed is not None
-            blocks = [changed_blocks(rplane, d, m) for d, m in zip(dplanes, changed,
-                                                                   strict=True)]
-            dct_values = video_dct_many(rplane, dplanes, changed=blocks)
-        for k, dplane in enumerate(dplanes):
+            dct_values = video_dct_many(rplane, dplanes,
+                                        changed=[c.blocks for c in changes if c is not None])
+        for k, (dplane, change) in enumerate(zip(dplanes, changes, strict=True)):
             vals: dict[str, float] = {}
             if "psnr" in metrics:
-                bands = _row_bands(changed[k]) if changed is not None else None
+                bands = change.row_bands() if change is not None else None
                 vals["mse"] = m = mse(rplane, dplane, rows=bands)
                 vals["psnr"] = psnr_from_mse(m)
                 if bands is not None:
                     vals["skipped_psnr"] = 1.0 - sum(b - a for a, b in bands) / rplane.shape[0]
             if "msssim" in metrics:
-                assert changed is not None
-                value, computed, total = msssim_counted(rplane, dplane, changed=changed[k])
+                assert change is not None
+                value, computed, total = msssim_counted(rplane, dplane, changed=change.samples)
                 vals["msssim"] = value
                 vals["skipped_msssim"] = 1.0 - computed / total
-            if dct_values is not None and blocks is not None:
+            if dct_values is not None and change is not None:
                 vals["dct"] = dct_values[k]
-                vals["skipped_dct"] = 1.0 - float(blocks[k].mean())
+                vals["skipped_dct"] = 1.0 - float(change.blocks.mean())
             per_plane[k].append(vals)
     return [{key: float(np.mean([v[key] for v in planes])) for key in planes[0]}
             for planes in per_plane]
