@@ -62,7 +62,7 @@ def _coefficient_matrix(qmatrix: np.ndarray, q_norm: float) -> np.ndarray:
     flattened D b D^T with each AC coefficient already weighted by q_norm / Q(u, v), and the
     DC coefficient left as it is (it sets the block's scale). Both 1-D passes and the
     weighting are one (blocks x 64) @ (64 x 64) product, which BLAS runs far better than
-    8-wide ones. Float64 (see _ROWS; about 2x the float32 product's time)."""
+    8-wide ones."""
     weight = (q_norm / np.asarray(qmatrix, dtype=np.float64)).ravel()
     weight[0] = 1.0
     return np.kron(dct_matrix(), dct_matrix()).T * weight[None, :]
@@ -107,27 +107,31 @@ def jnd(frame: np.ndarray, **params: Any) -> np.ndarray:
 # OpenBLAS's float64 product computes a row the same way wherever it sits in the matrix,
 # provided the row count is a multiple of 8 (measured on random subsets, 1-4096 rows, one
 # thread or several); at other counts a few rows round differently, and its float32 product
-# rounds rows by position whatever the count. So every product here is float64 with its
-# rows padded to a multiple of _ROWS: a block's JNDs do not depend on which other blocks
-# are transformed with it, and transforming only the changed blocks is exact.
+# rounds rows by position whatever the count. So the changed blocks gathered out of a chunk
+# are transformed in float64 with the rows padded to a multiple of _ROWS: a block's JNDs do
+# not depend on which other blocks are transformed with it. A chunk in which every block
+# changed is transformed whole, in float32 (half the time): with skipping or without, the
+# same product of the same rows.
 _ROWS = 8
 _CHUNK = 1024  # blocks per chunk, at most: a chunk's coefficients (0.5 MB) stay in L2 cache
 _scratch = threading.local()
 
 
-def _chunk_work(blocks: int) -> np.ndarray:
-    """This thread's three work arrays (gather, JND ref, JND dist) of ``blocks`` rows,
-    reused from frame to frame: fresh half-megabyte arrays would be mapped anew by glibc
-    and page-fault on every chunk."""
+def _chunk_work(blocks: int, dtype: type) -> np.ndarray:
+    """This thread's three work arrays (gather, JND ref, JND dist) of ``blocks`` rows of
+    ``dtype``, reused from frame to frame: fresh half-megabyte arrays would be mapped anew
+    by glibc and page-fault on every chunk."""
     blocks = -(-blocks // _ROWS) * _ROWS
-    work = getattr(_scratch, "work", None)
+    key = f"work_{np.dtype(dtype).char}"
+    work = getattr(_scratch, key, None)
     if work is None or work.shape[1] < blocks:
-        work = _scratch.work = np.empty((3, blocks, BLOCK * BLOCK))
+        work = np.empty((3, blocks, BLOCK * BLOCK), dtype)
+        setattr(_scratch, key, work)
     return work
 
 
 def _gather(blocks: np.ndarray, picked: np.ndarray | None, gather: np.ndarray) -> np.ndarray:
-    """(Hb, 8, Wb, 8) ``blocks`` as float64 rows of 64, all of them or those ``picked``
+    """(Hb, 8, Wb, 8) ``blocks`` as rows of 64 (``gather``'s type), all of them or those ``picked``
     (a flat index into Hb x Wb), into ``gather``, then zero rows up to a multiple of _ROWS
     (see there)."""
     hb, _, wb, _ = blocks.shape
@@ -136,6 +140,12 @@ def _gather(blocks: np.ndarray, picked: np.ndarray | None, gather: np.ndarray) -
     if picked is None:
         np.copyto(rows[:n].reshape(hb, wb, BLOCK, BLOCK), blocks.transpose(0, 2, 1, 3),
                   casting="unsafe")
+    elif blocks.dtype == np.uint8 and blocks.strides[2:] == (BLOCK, 1):
+        # a block row of 8-bit samples is one 8-byte word: picking words moves 8x fewer
+        # items than picking samples
+        words = blocks.view(np.uint64)[..., 0].transpose(0, 2, 1)
+        chosen = words[picked // wb, picked % wb].view(np.uint8)
+        np.copyto(rows[:n], chosen, casting="unsafe")
     else:
         chosen = blocks.transpose(0, 2, 1, 3)[picked // wb, picked % wb]
         np.copyto(rows[:n].reshape(-1, BLOCK, BLOCK), chosen, casting="unsafe")
@@ -163,9 +173,9 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
     D = 0: it adds nothing to the sum and cannot raise the maximum, so with ``skip`` only
     the blocks in which a sample differs are transformed (``changed``: each pair's
     ``Changes.blocks``, computed here if not given), in chunks of whole block rows
-    (about _CHUNK blocks) from which the changed blocks are gathered; the mean still
-    divides by every AC coefficient of the frame. The reference's JNDs are computed once
-    per chunk for all distorted frames.
+    (about _CHUNK blocks) from which the changed blocks are gathered (see _ROWS for the
+    precision); the mean still divides by every AC coefficient of the frame. The
+    reference's JNDs are computed once per chunk for all distorted frames.
     """
     for d in distorted:
         if d.shape != reference.shape:
@@ -173,39 +183,46 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
                              f"{d.shape}")
     ref_blocks, hb, wb = _blocks(reference)
     dist_blocks = [_blocks(d)[0] for d in distorted]
-    if skip and changed is None:
+    if changed is None:  # without skipping the rule for a chunk's precision still applies
         changed = [blocks_changed(cv2.compare(reference, d, cv2.CMP_NE)) for d in distorted]
-    # chunks of whole block rows: a chunk whose blocks all changed is copied as one slice
-    step = max(1, _CHUNK // wb)
-    gather, jnd_ref, jnd_dist = _chunk_work(step * wb)
+    step = max(1, _CHUNK // wb)  # chunks of whole block rows
+    work = {t: _chunk_work(step * wb, t) for t in (np.float32, np.float64)}
     matrix = _coefficient_matrix(jnd_params.pop("qmatrix", MPEG2_INTRA_QUANT),
                                  jnd_params.pop("q_norm", Q_NORM))
+    matrices = {np.float32: matrix.astype(np.float32), np.float64: matrix}
     sums = [0.0] * len(distorted)
     peaks = [0.0] * len(distorted)
-    union = np.logical_or.reduce(changed) if skip and changed is not None else None
+
+    def transform(blocks: np.ndarray, picked: np.ndarray | None, dtype: type,
+                  slot: int) -> np.ndarray:
+        rows = _gather(blocks, picked, work[dtype][0])
+        n = blocks.shape[0] * blocks.shape[2] if picked is None else len(picked)
+        return _jnd_of(rows, work[dtype][slot], matrices[dtype], **jnd_params)[:n]
+
     for r0 in range(0, hb, step):
         r1 = min(hb, r0 + step)
-        picked = None
-        if union is not None:
-            picked = np.flatnonzero(union[r0:r1])
-            if not picked.size:
-                continue
-            if picked.size == (r1 - r0) * wb:
-                picked = None
-        ref = _jnd_of(_gather(ref_blocks[r0:r1], picked, gather), jnd_ref, matrix,
-                      **jnd_params)[: (r1 - r0) * wb if picked is None else len(picked)]
+        own = [c[r0:r1].reshape(-1) for c in changed]
+        whole = [bool(o.all()) for o in own]
+        # float64 rows: the changed blocks of the clips whose chunk changed in part (all
+        # blocks without skipping), sorted
+        partial = [k for k, o in enumerate(own) if not whole[k] and (o.any() or not skip)]
+        ref32 = transform(ref_blocks[r0:r1], None, np.float32, 1) if any(whole) else None
+        picked64 = None
+        if partial:
+            picked64 = (np.flatnonzero(np.logical_or.reduce([own[k] for k in partial]))
+                        if skip else np.arange((r1 - r0) * wb))
+            ref64 = transform(ref_blocks[r0:r1], picked64, np.float64, 1)
         for k, blocks in enumerate(dist_blocks):
-            mine, ref_k = picked, ref
-            if changed is not None and len(distorted) > 1:
-                own = changed[k][r0:r1].reshape(-1)
-                in_mine = own if picked is None else own[picked]
-                if not in_mine.all():
-                    mine = np.flatnonzero(own)
-                    if not mine.size:
-                        continue
-                    ref_k = ref[in_mine]
-            dist = _jnd_of(_gather(blocks[r0:r1], mine, gather), jnd_dist, matrix,
-                           **jnd_params)[: len(ref_k)]
+            if whole[k]:
+                ref_k, dist = ref32, transform(blocks[r0:r1], None, np.float32, 2)
+            elif k in partial:
+                assert picked64 is not None
+                mine = np.flatnonzero(own[k]) if skip else picked64
+                ref_k = ref64 if len(mine) == len(picked64) else ref64[
+                    np.searchsorted(picked64, mine)]
+                dist = transform(blocks[r0:r1], mine, np.float64, 2)
+            else:
+                continue
             # sum and maximum of |ref - dist| without writing the difference out
             sums[k] += cv2.norm(ref_k, dist, cv2.NORM_L1)
             peaks[k] = max(peaks[k], cv2.norm(ref_k, dist, cv2.NORM_INF))
