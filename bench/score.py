@@ -95,8 +95,9 @@ import json, resource, sys, time
 sys.path.insert(0, {repo!r})
 import cv2, numpy as np
 from threadpoolctl import threadpool_limits
+from renderer.metrics.video.changes import find_changes
 from renderer.metrics.video.dct import _PLAIN_DCT, video_dct_many
-from renderer.metrics.video.msssim import WEIGHTS, downsample, gaussian_1d, msssim
+from renderer.metrics.video.msssim import WEIGHTS, downsample, gaussian_1d, msssim_counted
 from renderer.metrics.video.psnr import mse
 from renderer.metrics.video.score import _frame_scores
 from renderer.io.decode import iter_frames
@@ -116,14 +117,23 @@ for name in ("ref", "dist"):
             pairs[i][1] = frame.copy()
     decode[name] = 1000 * (cpu() - start) / frames
 
-def per_frame(fn):
-    start = time.process_time()
-    for a, b in pairs:
-        fn(a, b)
-    return 1000 * (time.process_time() - start) / len(pairs)
+changes = [find_changes(a, b) for a, b in pairs]
 
+def per_frame(fn):
+    # CPU ms per frame pair of fn(ref, dist, changes): the least of three passes (the
+    # machine's noise only adds)
+    best = float("inf")
+    for _ in range(3):
+        start = time.process_time()
+        for (a, b), c in zip(pairs, changes):
+            fn(a, b, c)
+        best = min(best, 1000 * (time.process_time() - start) / len(pairs))
+    return best
+
+computed = np.mean([msssim_counted(a, b, changed=c.samples)[1] / msssim_counted(a, b)[2]
+                    for (a, b), c in zip(pairs, changes)])
 g = gaussian_1d().astype(np.float32)
-def filtering_floor(a, b):
+def filtering_floor(a, b, c):
     u = a.astype(np.float32)
     for _ in WEIGHTS:
         out = np.empty_like(u)
@@ -132,20 +142,25 @@ def filtering_floor(a, b):
         u = downsample(u)
 rows = np.zeros((pairs[0][0].size // 64, 64), np.float32)
 out = np.empty_like(rows)
-def transform_floor(a, b):
+def transform_floor(a, b, c):
     for _ in range(2):
-        np.matmul(rows, _PLAIN_DCT, out=out)
+        np.matmul(rows, _PLAIN_DCT.astype(np.float32), out=out)
 
 cv2.setNumThreads(1)
 cv2.ipp.setUseIPP(False)  # as score_clips runs them
 with threadpool_limits(1):
     result = {{"decode_ref": decode["ref"], "decode_dist": decode["dist"],
-              "psnr": per_frame(mse), "msssim": per_frame(msssim),
-              "dct": per_frame(lambda a, b: video_dct_many(a, [b])),
-              "all": per_frame(lambda a, b: _frame_scores(a, [b], ("psnr", "msssim", "dct"),
-                                                          "y")),
-              "msssim_full": per_frame(lambda a, b: msssim(a, b, skip=False)),
+              "changes": per_frame(lambda a, b, c: find_changes(a, b).blocks),
+              "psnr": per_frame(lambda a, b, c: mse(a, b, rows=c.row_bands())),
+              "psnr_alone": per_frame(lambda a, b, c: mse(a, b)),
+              "msssim": per_frame(lambda a, b, c: msssim_counted(a, b, changed=c.samples)),
+              "dct": per_frame(lambda a, b, c: video_dct_many(a, [b], changed=[c.blocks])),
+              "all": per_frame(lambda a, b, c: _frame_scores(
+                  a, [b], ("psnr", "msssim", "dct"), "y")),
+              "msssim_full": per_frame(lambda a, b, c: msssim_counted(a, b, skip=False)),
               "msssim_filter_floor": per_frame(filtering_floor),
+              "msssim_computed": float(computed),
+              "dct_changed": float(np.mean([c.blocks.mean() for c in changes])),
               "dct_transform_floor": per_frame(transform_floor)}}
 print(json.dumps(result))
 """
@@ -301,44 +316,82 @@ def main() -> None:
             f"{k} {100 * v:.1f} %" for k, v in skipped.items())
             + " (psnr: rows; msssim: filtered positions, all scales; dct: 8x8 blocks)")
         print(f"{'case':30} {'frames/s':>9} {'vs psnr+ssim':>13} {'vs psnr':>8}"
-              f" {'frames/cpu-s':>13}  runs (s)")
+              f" {'frames/cpu-s':>13} {'cpu vs psnr+ssim':>17} {'cpu vs psnr':>12}  runs (s)")
         for k, v in fps.items():
             runs = " ".join(f"{t:.2f}" for t in times[k])
             print(f"{NAMES[k]:30} {v:9.1f} {v / fps['ffmpeg']:12.2f}x "
-                  f"{v / fps['ffmpeg_psnr']:7.2f}x {fpc[k]:13.1f}  {runs}")
+                  f"{v / fps['ffmpeg_psnr']:7.2f}x {fpc[k]:13.1f} "
+                  f"{fpc[k] / fpc['ffmpeg']:16.2f}x {fpc[k] / fpc['ffmpeg_psnr']:11.2f}x  {runs}")
         mb = 1024.0
         print(f"peak RSS, ours all metrics (decoders in process): {args.short} frames "
               f"{short['self_kb'] / mb:.0f} MB, {n} frames {last['all']['self_kb'] / mb:.0f} MB;"
               f" ffmpeg psnr+ssim {last['ffmpeg']['self_kb'] / mb:.0f} MB")
         summary[pair] = {"all": fps["all"] / fps["ffmpeg"],
                          "psnr": fps["psnr"] / fps["ffmpeg_psnr"],
+                         "all_cpu": fpc["all"] / fpc["ffmpeg"],
+                         "psnr_cpu": fpc["psnr"] / fpc["ffmpeg_psnr"],
                          "decode": fps["decode"] / fps["ffmpeg"],
                          "rss": (short["self_kb"] / mb, last["all"]["self_kb"] / mb),
                          "skipped": skipped}
         if args.floor_frames:
             f = floor(ref, dist, args.floor_frames)
-            cores = len(os.sched_getaffinity(0))
-            decode = f["decode_ref"] + f["decode_dist"]
-            print(f"CPU ms per frame, one thread: decode ref {f['decode_ref']:.1f} + dist "
-                  f"{f['decode_dist']:.1f}; all three metrics as score_clips runs them "
-                  f"{f['all']:.1f} (psnr {f['psnr']:.2f}, msssim {f['msssim']:.1f} "
-                  f"[every position: {f['msssim_full']:.1f}; its Gaussian filtering alone "
-                  f"{f['msssim_filter_floor']:.1f}], dct {f['dct']:.1f} [its block transforms "
-                  f"alone {f['dct_transform_floor']:.1f}])")
-            print(f"bound on {cores} cores: decoding alone {cores * 1000 / decode:.0f} frames/s "
-                  f"= {cores * 1000 / decode / fps['ffmpeg']:.2f}x ffmpeg psnr+ssim; decoding + "
-                  f"our metrics {cores * 1000 / (decode + f['all']):.0f} frames/s = "
-                  f"{cores * 1000 / (decode + f['all']) / fps['ffmpeg']:.2f}x")
-            summary[pair]["bound"] = cores * 1000 / (decode + f["all"]) / fps["ffmpeg"]
-            summary[pair]["decode_bound"] = cores * 1000 / decode / fps["ffmpeg"]
+            summary[pair]["floor"] = report_floor(f, fps, cpu, n, args.floor_frames)
         print(f"load average now {os.getloadavg()[0]:.2f}")
     print("\ntargets: render all >= 1.0x ffmpeg psnr+ssim, psnr >= 1.0x ffmpeg psnr; noise all "
           ">= 0.43x; peak RSS < 500 MB, flat in length")
     for pair, s in summary.items():
-        bound = (f"; bounds: decoding alone {s['decode_bound']:.2f}x, decoding + metrics "
-                 f"{s['bound']:.2f}x" if "bound" in s else "")
-        print(f"  {pair}: all {s['all']:.2f}x, psnr {s['psnr']:.2f}x, decoding alone (as run) "
-              f"{s['decode']:.2f}x; RSS {s['rss'][0]:.0f} / {s['rss'][1]:.0f} MB{bound}")
+        print(f"  {pair}: all {s['all']:.2f}x (cpu {s['all_cpu']:.2f}x), psnr {s['psnr']:.2f}x "
+              f"(cpu {s['psnr_cpu']:.2f}x), decoding alone (as run) {s['decode']:.2f}x; "
+              f"RSS {s['rss'][0]:.0f} / {s['rss'][1]:.0f} MB")
+        if "floor" in s:
+            print(f"    {s['floor']}")
+
+
+def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
+    """Print where a frame pair's CPU goes and what 1.0x would need; return the floor line.
+
+    The budget of a case is what ffmpeg's whole run spends per frame pair, in CPU (like for
+    like on a loaded machine) and in core-time on this machine's cores (its wall time
+    times the cores: what a perfectly parallel run of ours could spend)."""
+    cores = len(os.sched_getaffinity(0))
+    decode = f["decode_ref"] + f["decode_dist"]
+    filter_changed = f["msssim_computed"] * f["msssim_filter_floor"]
+    transform_changed = f["dct_changed"] * f["dct_transform_floor"]
+    print(f"CPU ms per frame pair (one thread, least of 3 passes over {pairs} pairs): decode "
+          f"ref {f['decode_ref']:.1f} + dist {f['decode_dist']:.1f} = {decode:.1f}; change map "
+          f"{f['changes']:.2f}; psnr {f['psnr']:.2f} (whole frame {f['psnr_alone']:.2f}); "
+          f"msssim {f['msssim']:.1f} (computes {100 * f['msssim_computed']:.1f} % of the "
+          f"positions; every position {f['msssim_full']:.1f}; its Gaussian filtering alone: "
+          f"every position {f['msssim_filter_floor']:.1f}, the positions it computes "
+          f"{filter_changed:.1f}); dct {f['dct']:.1f} (transforms "
+          f"{100 * f['dct_changed']:.1f} % of the blocks; the bare transform of every block "
+          f"{f['dct_transform_floor']:.1f}, of those {transform_changed:.1f}); all three as "
+          f"scored {f['all']:.1f}")
+    lines = []
+    for case, peer, ours, what in (("all", "ffmpeg", f["all"], "all three metrics"),
+                                   ("psnr", "ffmpeg_psnr", f["psnr_alone"], "psnr")):
+        cpu_budget = 1000 * statistics.median(cpu[peer]) / n
+        core_budget = cores * 1000 / fps[peer]
+        ours_cpu = 1000 * statistics.median(cpu[case]) / n
+        name = NAMES[peer]
+        print(f"{what}: {name} spends {cpu_budget:.1f} ms CPU per frame pair, decoding "
+              f"included ({core_budget:.1f} ms of core-time on {cores} cores); ours "
+              f"{ours_cpu:.1f} (decode {decode:.1f} + {what} {ours:.1f} + pipeline "
+              f"{ours_cpu - decode - ours:.1f}). 1.0x needs {what} <= "
+              f"{cpu_budget - decode:.1f} ms CPU ({core_budget - decode:.1f} of core-time)")
+        if fps[case] < fps[peer]:
+            if decode >= min(cpu_budget, core_budget):
+                lines.append(f"{case}: the floor is decoding alone, {decode:.1f} ms CPU per "
+                             f"frame pair >= {name}'s {cpu_budget:.1f} ms")
+            else:
+                floor = (f"MS-SSIM's filtering of the changed tiles {filter_changed:.1f} ms + "
+                         f"Video-DCT's transform of the changed blocks "
+                         f"{transform_changed:.1f} ms" if case == "all" else
+                         f"the squared-error sum {ours:.2f} ms")
+                lines.append(f"{case}: floor = {what}' changed-region work {ours:.1f} ms/frame "
+                             f"(of which {floor}), decode {decode:.1f} ms/frame; 1.0x needs "
+                             f"{what} <= {cpu_budget - decode:.1f} ms CPU")
+    return "; ".join(lines) or "targets met"
 
 
 if __name__ == "__main__":

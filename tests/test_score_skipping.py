@@ -15,7 +15,7 @@ from scipy.signal import correlate2d
 from renderer.io.decode import rgb_to_luma
 from renderer.metrics.video.changes import find_changes
 from renderer.metrics.video.dct import video_dct_many
-from renderer.metrics.video.msssim import msssim, msssim_counted
+from renderer.metrics.video.msssim import _STRIP, _TILE, msssim, msssim_counted
 from renderer.metrics.video.psnr import mse
 from renderer.metrics.video.score import _frame_scores
 
@@ -73,15 +73,17 @@ def _pairs() -> list[tuple[str, np.ndarray, np.ndarray]]:
                   "left": (h // 2, 0), "right": (h // 2, w - 1)}
         for name, point in border.items():
             out.append((f"{h}x{w} one pixel {name}", a, _poke(a, [point])))
-    # tile (64 columns) and strip (64 rows) edges of every scale, in frame coordinates:
-    # 64 * 2^j - 1 and 64 * 2^j, plus the halo's reach (k - 1 = 10 samples) beyond them
+    # tile (_TILE output columns) and strip (_STRIP output rows) edges of every scale, in
+    # frame coordinates: T 2^j - 1 and T 2^j, plus the halo's reach (k - 1 = 10 samples)
+    # beyond them
     a = _textured(360, 640, seed=9)
     for j in range(3):
-        edge = 64 * 2**j
         for offset in (-11, -10, -1, 0, 9, 10):
-            p = edge + offset
+            p = _TILE * 2**j + offset
             out.append((f"scale {j} tile edge {offset:+d}", a, _poke(a, [(180, p % 640)])))
-            out.append((f"scale {j} strip edge {offset:+d}", a, _poke(a, [(p % 360, 320)])))
+            p = _STRIP * 2**j + offset
+            if p < 360:
+                out.append((f"scale {j} strip edge {offset:+d}", a, _poke(a, [(p, 320)])))
     # the last tile and strip of every scale: the frame's far corner region
     out.append(("last tiles", a, _poke(a, [(359, 639), (358, 600), (300, 639)])))
     # a changed patch (a distorted model) on an identical background

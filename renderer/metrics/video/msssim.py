@@ -274,6 +274,9 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
                 num, den = ratio[:n], sq[:n]
                 cv2.accumulateSquare(mu, neg_var_u)
                 cv2.accumulateSquare(mv, neg_var_v)
+                # cs itself, not its excess -2 sigma_v^2 / den over 1: rounding cs to float32
+                # absorbs sigma_v^2's own float32 error where the window is flat (flat Y 16
+                # against flat 235: 2e-9 from the definition, the excess 1.4e-8)
                 cv2.addWeighted(neg_var_u, -1.0, neg_var_v, 1.0, two_c2, dst=num)
                 cv2.addWeighted(neg_var_u, -1.0, neg_var_v, -1.0, two_c2, dst=den)
                 cv2.divide(num, den, dst=num)
@@ -350,7 +353,8 @@ def msssim_counted(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIG
     u, v = maps[0]
     # u is centred on the pair's mean (an integer: exact), which its downsampled maps keep;
     # strips whose changed samples lie far from it are centred again (``_centres``)
-    offset = float(np.rint(0.5 * (cv2.mean(reference)[0] + cv2.mean(distorted)[0])))
+    # (from every 8th row: a centre needs to be near the level, not precise)
+    offset = float(np.rint(0.5 * (cv2.mean(reference[::8])[0] + cv2.mean(distorted[::8])[0])))
     cv2.addWeighted(reference[b0:b1], 1.0, distorted[b0:b1], 1.0, -2.0 * offset,
                     dst=u[b0:b1], dtype=cv2.CV_32F)
     cv2.subtract(reference[b0:b1], distorted[b0:b1], dst=v[b0:b1], dtype=cv2.CV_32F)
