@@ -142,9 +142,14 @@ def filtering_floor(a, b, c):
         u = downsample(u)
 rows = np.zeros((pairs[0][0].size // 64, 64), np.float32)
 out = np.empty_like(rows)
-def transform_floor(a, b, c):
+rows64, out64 = rows.astype(np.float64), out.astype(np.float64)
+def transform_floor(a, b, c):  # every block, as a chunk whose blocks all changed: float32
     for _ in range(2):
         np.matmul(rows, _PLAIN_DCT.astype(np.float32), out=out)
+def changed_transform_floor(a, b, c):  # the changed blocks gathered: float64
+    k = -(-int(c.blocks.sum()) // 8) * 8
+    for _ in range(2):
+        np.matmul(rows64[:k], _PLAIN_DCT, out=out64[:k])
 
 cv2.setNumThreads(1)
 cv2.ipp.setUseIPP(False)  # as score_clips runs them
@@ -161,7 +166,8 @@ with threadpool_limits(1):
               "msssim_filter_floor": per_frame(filtering_floor),
               "msssim_computed": float(computed),
               "dct_changed": float(np.mean([c.blocks.mean() for c in changes])),
-              "dct_transform_floor": per_frame(transform_floor)}}
+              "dct_transform_floor": per_frame(transform_floor),
+              "dct_changed_floor": per_frame(changed_transform_floor)}}
 print(json.dumps(result))
 """
 
@@ -356,7 +362,7 @@ def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
     cores = len(os.sched_getaffinity(0))
     decode = f["decode_ref"] + f["decode_dist"]
     filter_changed = f["msssim_computed"] * f["msssim_filter_floor"]
-    transform_changed = f["dct_changed"] * f["dct_transform_floor"]
+    transform_changed = f["dct_changed_floor"]
     print(f"CPU ms per frame pair (one thread, least of 3 passes over {pairs} pairs): decode "
           f"ref {f['decode_ref']:.1f} + dist {f['decode_dist']:.1f} = {decode:.1f}; change map "
           f"{f['changes']:.2f}; psnr {f['psnr']:.2f} (whole frame {f['psnr_alone']:.2f}); "
@@ -364,8 +370,9 @@ def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
           f"positions; every position {f['msssim_full']:.1f}; its Gaussian filtering alone: "
           f"every position {f['msssim_filter_floor']:.1f}, the positions it computes "
           f"{filter_changed:.1f}); dct {f['dct']:.1f} (transforms "
-          f"{100 * f['dct_changed']:.1f} % of the blocks; the bare transform of every block "
-          f"{f['dct_transform_floor']:.1f}, of those {transform_changed:.1f}); all three as "
+          f"{100 * f['dct_changed']:.1f} % of the blocks; the bare products: every block, "
+          f"float32, {f['dct_transform_floor']:.1f}; the changed blocks, float64, "
+          f"{transform_changed:.1f}); all three as "
           f"scored {f['all']:.1f}")
     lines = []
     for case, peer, ours, what in (("all", "ffmpeg", f["all"], "all three metrics"),
@@ -383,14 +390,18 @@ def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
             if decode >= min(cpu_budget, core_budget):
                 lines.append(f"{case}: the floor is decoding alone, {decode:.1f} ms CPU per "
                              f"frame pair >= {name}'s {cpu_budget:.1f} ms")
+            elif case == "all":
+                lines.append(f"{case}: floor = the metrics' changed-region work {ours:.1f} "
+                             f"ms/frame (of which MS-SSIM's Gaussian filtering of the "
+                             f"positions it computes {filter_changed:.1f} ms, Video-DCT's "
+                             f"products of the changed blocks {transform_changed:.1f} ms), "
+                             f"decode {decode:.1f} ms/frame; 1.0x needs the metrics <= "
+                             f"{cpu_budget - decode:.1f} ms CPU")
             else:
-                floor = (f"MS-SSIM's filtering of the changed tiles {filter_changed:.1f} ms + "
-                         f"Video-DCT's transform of the changed blocks "
-                         f"{transform_changed:.1f} ms" if case == "all" else
-                         f"the squared-error sum {ours:.2f} ms")
-                lines.append(f"{case}: floor = {what}' changed-region work {ours:.1f} ms/frame "
-                             f"(of which {floor}), decode {decode:.1f} ms/frame; 1.0x needs "
-                             f"{what} <= {cpu_budget - decode:.1f} ms CPU")
+                lines.append(f"{case}: decode {decode:.1f} + squared-error sum {ours:.2f} + "
+                             f"pipeline {ours_cpu - decode - ours:.1f} ms CPU/frame against "
+                             f"{name}'s {cpu_budget:.1f}: the floor is decoding plus the "
+                             f"pipeline (threads, queues, frame hand-over)")
     return "; ".join(lines) or "targets met"
 
 

@@ -172,10 +172,11 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
     ``mean_weight * mean(D) + max_weight * max(D)``. A block identical in both frames has
     D = 0: it adds nothing to the sum and cannot raise the maximum, so with ``skip`` only
     the blocks in which a sample differs are transformed (``changed``: each pair's
-    ``Changes.blocks``, computed here if not given), in chunks of whole block rows
-    (about _CHUNK blocks) from which the changed blocks are gathered (see _ROWS for the
-    precision); the mean still divides by every AC coefficient of the frame. The
-    reference's JNDs are computed once per chunk for all distorted frames.
+    ``Changes.blocks``, computed here if not given): a chunk of whole block rows (about
+    _CHUNK blocks) in which every block changed is transformed whole, the changed blocks
+    of the other chunks are gathered from the whole frame (see _ROWS for the precision of
+    each); the mean still divides by every AC coefficient of the frame. The reference's
+    JNDs are computed once for all distorted frames.
     """
     for d in distorted:
         if d.shape != reference.shape:
@@ -186,7 +187,7 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
     if changed is None:  # without skipping the rule for a chunk's precision still applies
         changed = [blocks_changed(cv2.compare(reference, d, cv2.CMP_NE)) for d in distorted]
     step = max(1, _CHUNK // wb)  # chunks of whole block rows
-    work = {t: _chunk_work(step * wb, t) for t in (np.float32, np.float64)}
+    work = {t: _chunk_work(max(step * wb, _CHUNK), t) for t in (np.float32, np.float64)}
     matrix = _coefficient_matrix(jnd_params.pop("qmatrix", MPEG2_INTRA_QUANT),
                                  jnd_params.pop("q_norm", Q_NORM))
     matrices = {np.float32: matrix.astype(np.float32), np.float64: matrix}
@@ -199,33 +200,38 @@ def video_dct_many(reference: np.ndarray, distorted: Sequence[np.ndarray], *,
         n = blocks.shape[0] * blocks.shape[2] if picked is None else len(picked)
         return _jnd_of(rows, work[dtype][slot], matrices[dtype], **jnd_params)[:n]
 
-    for r0 in range(0, hb, step):
-        r1 = min(hb, r0 + step)
-        own = [c[r0:r1].reshape(-1) for c in changed]
-        whole = [bool(o.all()) for o in own]
-        # float64 rows: the changed blocks of the clips whose chunk changed in part (all
-        # blocks without skipping), sorted
-        partial = [k for k, o in enumerate(own) if not whole[k] and (o.any() or not skip)]
-        ref32 = transform(ref_blocks[r0:r1], None, np.float32, 1) if any(whole) else None
-        picked64 = None
-        if partial:
-            picked64 = (np.flatnonzero(np.logical_or.reduce([own[k] for k in partial]))
-                        if skip else np.arange((r1 - r0) * wb))
-            ref64 = transform(ref_blocks[r0:r1], picked64, np.float64, 1)
+    def pool(k: int, ref_k: np.ndarray, dist: np.ndarray) -> None:
+        # sum and maximum of |ref - dist| without writing the difference out
+        sums[k] += cv2.norm(ref_k, dist, cv2.NORM_L1)
+        peaks[k] = max(peaks[k], cv2.norm(ref_k, dist, cv2.NORM_INF))
+
+    starts = np.arange(0, hb, step)
+    # per clip and chunk: did every block change (block rows all changed, chunk by chunk)
+    whole = [np.logical_and.reduceat(c.all(axis=1), starts) for c in changed]
+    for i, r0 in enumerate(starts.tolist()):
+        if any(w[i] for w in whole):
+            r1 = min(hb, r0 + step)
+            ref32 = transform(ref_blocks[r0:r1], None, np.float32, 1)
+            for k, blocks in enumerate(dist_blocks):
+                if whole[k][i]:
+                    pool(k, ref32, transform(blocks[r0:r1], None, np.float32, 2))
+    # the other chunks' blocks, in float64: the changed ones (all without skipping), the
+    # whole frame's at once in batches of _CHUNK (rows are position-independent here)
+    wanted = []
+    for c, w in zip(changed, whole, strict=True):
+        partial = np.repeat(~w, step)[:hb, None]
+        wanted.append((c & partial if skip else np.broadcast_to(partial, c.shape)).reshape(-1))
+    union = np.logical_or.reduce(wanted) if len(wanted) > 1 else wanted[0]
+    picked_all = np.flatnonzero(union)
+    for c0 in range(0, len(picked_all), _CHUNK):
+        picked = picked_all[c0:c0 + _CHUNK]
+        ref64 = transform(ref_blocks, picked, np.float64, 1)
         for k, blocks in enumerate(dist_blocks):
-            if whole[k]:
-                ref_k, dist = ref32, transform(blocks[r0:r1], None, np.float32, 2)
-            elif k in partial:
-                assert picked64 is not None
-                mine = np.flatnonzero(own[k]) if skip else picked64
-                ref_k = ref64 if len(mine) == len(picked64) else ref64[
-                    np.searchsorted(picked64, mine)]
-                dist = transform(blocks[r0:r1], mine, np.float64, 2)
-            else:
-                continue
-            # sum and maximum of |ref - dist| without writing the difference out
-            sums[k] += cv2.norm(ref_k, dist, cv2.NORM_L1)
-            peaks[k] = max(peaks[k], cv2.norm(ref_k, dist, cv2.NORM_INF))
+            in_mine = wanted[k][picked]
+            if in_mine.all():
+                pool(k, ref64, transform(blocks, picked, np.float64, 2))
+            elif in_mine.any():
+                pool(k, ref64[in_mine], transform(blocks, picked[in_mine], np.float64, 2))
     n_ac = hb * wb * (BLOCK * BLOCK - 1)
     return [mean_weight * total / n_ac + max_weight * peak
             for total, peak in zip(sums, peaks, strict=True)]
