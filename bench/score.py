@@ -132,6 +132,18 @@ def per_frame(fn):
 
 computed = np.mean([msssim_counted(a, b, changed=c.samples)[1] / msssim_counted(a, b)[2]
                     for (a, b), c in zip(pairs, changes)])
+def needed(a, b):
+    # fraction of all scales' positions whose 11x11 window sees a differing sample: what
+    # any exact skipping must filter (the changed samples' dilation by the window)
+    v, seen, total = a.astype(np.float32) - b, 0, 0
+    for _ in WEIGHTS:
+        h, w = v.shape
+        hit = cv2.dilate((v != 0).astype(np.uint8), np.ones((11, 11), np.uint8), anchor=(0, 0))
+        seen += int(np.count_nonzero(hit[:h - 10, :w - 10]))
+        total += (h - 10) * (w - 10)
+        v = downsample(v)
+    return seen / total
+needed_fraction = float(np.mean([needed(a, b) for a, b in pairs]))
 g = gaussian_1d().astype(np.float32)
 def filtering_floor(a, b, c):
     u = a.astype(np.float32)
@@ -165,6 +177,7 @@ with threadpool_limits(1):
               "msssim_full": per_frame(lambda a, b, c: msssim_counted(a, b, skip=False)),
               "msssim_filter_floor": per_frame(filtering_floor),
               "msssim_computed": float(computed),
+              "msssim_needed": needed_fraction,
               "dct_changed": float(np.mean([c.blocks.mean() for c in changes])),
               "dct_transform_floor": per_frame(transform_floor),
               "dct_changed_floor": per_frame(changed_transform_floor)}}
@@ -362,6 +375,7 @@ def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
     cores = len(os.sched_getaffinity(0))
     decode = f["decode_ref"] + f["decode_dist"]
     filter_changed = f["msssim_computed"] * f["msssim_filter_floor"]
+    filter_needed = f["msssim_needed"] * f["msssim_filter_floor"]
     transform_changed = f["dct_changed_floor"]
     print(f"CPU ms per frame pair (one thread, least of 3 passes over {pairs} pairs): decode "
           f"ref {f['decode_ref']:.1f} + dist {f['decode_dist']:.1f} = {decode:.1f}; change map "
@@ -369,7 +383,8 @@ def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
           f"msssim {f['msssim']:.1f} (computes {100 * f['msssim_computed']:.1f} % of the "
           f"positions; every position {f['msssim_full']:.1f}; its Gaussian filtering alone: "
           f"every position {f['msssim_filter_floor']:.1f}, the positions it computes "
-          f"{filter_changed:.1f}); dct {f['dct']:.1f} (transforms "
+          f"{filter_changed:.1f}, only the {100 * f['msssim_needed']:.1f} % whose window sees "
+          f"a change {filter_needed:.1f}); dct {f['dct']:.1f} (transforms "
           f"{100 * f['dct_changed']:.1f} % of the blocks; the bare products: every block, "
           f"float32, {f['dct_transform_floor']:.1f}; the changed blocks, float64, "
           f"{transform_changed:.1f}); all three as "
@@ -396,7 +411,9 @@ def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
                              f"positions it computes {filter_changed:.1f} ms, Video-DCT's "
                              f"products of the changed blocks {transform_changed:.1f} ms), "
                              f"decode {decode:.1f} ms/frame; 1.0x needs the metrics <= "
-                             f"{cpu_budget - decode:.1f} ms CPU")
+                             f"{cpu_budget - decode:.1f} ms CPU, and filtering only the "
+                             f"positions whose window sees a change would still take "
+                             f"{filter_needed:.1f} ms")
             else:
                 lines.append(f"{case}: decode {decode:.1f} + squared-error sum {ours:.2f} + "
                              f"pipeline {ours_cpu - decode - ours:.1f} ms CPU/frame against "
