@@ -96,7 +96,7 @@ sys.path.insert(0, {repo!r})
 import cv2, numpy as np
 from threadpoolctl import threadpool_limits
 from renderer.metrics.video.changes import find_changes
-from renderer.metrics.video.dct import _PLAIN_DCT, video_dct_many
+from renderer.metrics.video.dct import _CHUNK, _PLAIN_DCT, video_dct_many
 from renderer.metrics.video.msssim import WEIGHTS, downsample, gaussian_1d, msssim_counted
 from renderer.metrics.video.psnr import mse
 from renderer.metrics.video.score import _frame_scores
@@ -158,10 +158,18 @@ rows64, out64 = rows.astype(np.float64), out.astype(np.float64)
 def transform_floor(a, b, c):  # every block, as a chunk whose blocks all changed: float32
     for _ in range(2):
         np.matmul(rows, _PLAIN_DCT.astype(np.float32), out=out)
-def changed_transform_floor(a, b, c):  # the changed blocks gathered: float64
-    k = -(-int(c.blocks.sum()) // 8) * 8
+def changed_transform_floor(a, b, c):
+    # the products video_dct_many runs: chunks of whole block rows in which every block
+    # changed, whole in float32; the changed blocks of the other chunks in float64
+    blocks = c.blocks
+    step = max(1, _CHUNK // blocks.shape[1])
+    whole = np.repeat(np.logical_and.reduceat(blocks.all(axis=1), np.arange(0, len(blocks),
+                                                                              step)), step)
+    n32 = int(blocks[whole[:len(blocks)]].size)
+    n64 = -(-int(blocks[~whole[:len(blocks)]].sum()) // 8) * 8
     for _ in range(2):
-        np.matmul(rows64[:k], _PLAIN_DCT, out=out64[:k])
+        np.matmul(rows[:n32], _PLAIN_DCT.astype(np.float32), out=out[:n32])
+        np.matmul(rows64[:n64], _PLAIN_DCT, out=out64[:n64])
 
 cv2.setNumThreads(1)
 cv2.ipp.setUseIPP(False)  # as score_clips runs them
@@ -385,8 +393,8 @@ def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
           f"every position {f['msssim_filter_floor']:.1f}, the positions it computes "
           f"{filter_changed:.1f}, only the {100 * f['msssim_needed']:.1f} % whose window sees "
           f"a change {filter_needed:.1f}); dct {f['dct']:.1f} (transforms "
-          f"{100 * f['dct_changed']:.1f} % of the blocks; the bare products: every block, "
-          f"float32, {f['dct_transform_floor']:.1f}; the changed blocks, float64, "
+          f"{100 * f['dct_changed']:.1f} % of the blocks; the bare products: of every block, "
+          f"float32, {f['dct_transform_floor']:.1f}; of the blocks it transforms "
           f"{transform_changed:.1f}); all three as "
           f"scored {f['all']:.1f}")
     lines = []

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _msssim_reference import msssim_definition, textured
 from scipy.ndimage import gaussian_filter
-from scipy.signal import correlate2d
 
 from renderer.io.decode import iter_frames
 from renderer.io.ffmpeg import ffmpeg_exe
@@ -67,50 +67,15 @@ def test_psnr_matches_ffmpeg_filter(real_pair: tuple[Path, Path], tmp_path: Path
 # --------------------------------------------------------------------------- MS-SSIM
 
 
-def _msssim_direct(a: np.ndarray, b: np.ndarray) -> float:
-    """MS-SSIM straight from the formulas of Wang et al. 2003 / msssim.m, in float64."""
-    x, y = a.astype(np.float64), b.astype(np.float64)
-    t = np.arange(11) - 5.0
-    win = np.exp(-(t[:, None] ** 2 + t[None, :] ** 2) / (2 * 1.5**2))
-    win /= win.sum()
-    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
-    weights = [0.0448, 0.2856, 0.3001, 0.2363, 0.1333]
-    result = 1.0
-    for j, w in enumerate(weights):
-        mx, my = correlate2d(x, win, "valid"), correlate2d(y, win, "valid")
-        sxx = correlate2d(x * x, win, "valid") - mx * mx
-        syy = correlate2d(y * y, win, "valid") - my * my
-        sxy = correlate2d(x * y, win, "valid") - mx * my
-        cs = (2 * sxy + c2) / (sxx + syy + c2)
-        if j < 4:
-            value = cs.mean()
-            # imfilter(ones(2)/4, 'symmetric', 'same') then (1:2:end): average each pixel
-            # with its right/lower neighbours (the edge row/column repeated) and keep odd ones
-            x, y = (np.pad(z, ((0, 1), (0, 1)), mode="symmetric") for z in (x, y))
-            x, y = ((z[:-1, :-1] + z[1:, :-1] + z[:-1, 1:] + z[1:, 1:]) / 4 for z in (x, y))
-            x, y = x[::2, ::2], y[::2, ::2]
-        else:
-            value = (((2 * mx * my + c1) / (mx * mx + my * my + c1)) * cs).mean()
-        result *= max(value, 0.0) ** w
-    return result
-
-
-def _textured(h: int, w: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    smooth = gaussian_filter(rng.normal(0, 1, (h, w)), 6)
-    img = 128 + 90 * smooth / np.abs(smooth).max() + rng.normal(0, 8, (h, w))
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
-
-
 @pytest.mark.parametrize("shape", [(176, 176), (181, 203), (240, 320)])
 def test_msssim_matches_direct_float64(shape: tuple[int, int]) -> None:
-    a = _textured(*shape, seed=1)
+    a = textured(*shape, seed=1)
     rng = np.random.default_rng(2)
     for sigma in (2.0, 15.0):
         b = np.clip(a + rng.normal(0, sigma, a.shape), 0, 255).astype(np.uint8)
-        assert msssim(a, b) == pytest.approx(_msssim_direct(a, b), abs=1e-6)
+        assert msssim(a, b) == pytest.approx(msssim_definition(a, b), abs=1e-6)
     blurred = gaussian_filter(a.astype(np.float64), 1.5)
-    assert msssim(a, blurred) == pytest.approx(_msssim_direct(a, blurred), abs=1e-6)
+    assert msssim(a, blurred) == pytest.approx(msssim_definition(a, blurred), abs=1e-6)
 
 
 def test_msssim_flat_bright_frames_precise() -> None:
@@ -118,11 +83,11 @@ def test_msssim_flat_bright_frames_precise() -> None:
     a = np.full((170, 190), 230, np.uint8)
     b = a.copy()
     b[::3, ::2] += 2
-    assert msssim(a, b) == pytest.approx(_msssim_direct(a, b), abs=1e-6)
+    assert msssim(a, b) == pytest.approx(msssim_definition(a, b), abs=1e-6)
 
 
 def test_msssim_identical_and_anticorrelated() -> None:
-    a = _textured(200, 200, seed=4)
+    a = textured(200, 200, seed=4)
     assert msssim(a, a) == pytest.approx(1.0, abs=1e-7)
     # an inverted image has negative structure correlation: clamped to 0, not NaN
     assert msssim(a, 255 - a) == 0.0
@@ -130,7 +95,7 @@ def test_msssim_identical_and_anticorrelated() -> None:
 
 def test_msssim_min_size() -> None:
     assert min_size() == 161  # 11 -> 21 -> 41 -> 81 -> 161 with ceil(n/2) subsampling
-    ok = _textured(161, 161, seed=5)
+    ok = textured(161, 161, seed=5)
     assert 0.0 < msssim(ok, np.roll(ok, 1, axis=0)) < 1.0
     with pytest.raises(ValueError, match="at least 161x161"):
         msssim(ok[:160], ok[:160])
@@ -200,14 +165,14 @@ def test_dct_hand_worked_8x8() -> None:
 
 
 def test_dct_identical_is_zero_and_symmetric() -> None:
-    a = _textured(64, 80, seed=7).astype(np.float64)
+    a = textured(64, 80, seed=7).astype(np.float64)
     assert video_dct(a, a) == 0.0
     b = np.clip(a + np.random.default_rng(1).normal(0, 5, a.shape), 0, 255)
     assert video_dct(a, b) == pytest.approx(video_dct(b, a), rel=1e-6)
 
 
 def test_dct_monotone_in_noise_and_blur() -> None:
-    a = _textured(128, 160, seed=8).astype(np.float64)
+    a = textured(128, 160, seed=8).astype(np.float64)
     noise = np.random.default_rng(9).normal(0, 1, a.shape)
     noisy = [video_dct(a, a + s * noise) for s in (1, 3, 6, 12, 24)]
     assert all(x < y for x, y in zip(noisy, noisy[1:], strict=False)), noisy
@@ -219,7 +184,7 @@ def test_dct_many_equals_whole_frame_pooling() -> None:
     # Strip-wise pooling against several distorted frames must equal the definition applied
     # to whole frames: D = |JND_ref - JND_dist| over all AC coefficients, 1000 mean + 5 max.
     # 157 rows = 19 whole block rows, not a multiple of the strip height.
-    a = _textured(157, 110, seed=11).astype(np.float64)
+    a = textured(157, 110, seed=11).astype(np.float64)
     rng = np.random.default_rng(12)
     dists = [np.clip(a + rng.normal(0, s, a.shape), 0, 255) for s in (2.0, 9.0, 30.0)]
     want = []
@@ -232,7 +197,7 @@ def test_dct_many_equals_whole_frame_pooling() -> None:
 
 
 def test_dct_ignores_partial_edge_blocks() -> None:
-    a = _textured(20, 27, seed=10).astype(np.float64)  # 2x3 whole blocks
+    a = textured(20, 27, seed=10).astype(np.float64)  # 2x3 whole blocks
     b = a.copy()
     b[16:, :] += 40  # only the partial block row changes
     b[:, 24:] += 40

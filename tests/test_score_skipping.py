@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 import pytest
+from _msssim_reference import msssim_definition, textured
 from scipy.ndimage import gaussian_filter
-from scipy.signal import correlate2d
 
 from renderer.io.decode import rgb_to_luma
 from renderer.metrics.video.changes import find_changes
@@ -18,39 +18,6 @@ from renderer.metrics.video.dct import video_dct_many
 from renderer.metrics.video.msssim import _STRIP, _TILE, msssim, msssim_counted
 from renderer.metrics.video.psnr import mse
 from renderer.metrics.video.score import _frame_scores
-
-
-def _msssim_definition(a: np.ndarray, b: np.ndarray) -> float:
-    """MS-SSIM from the formulas of Wang et al. 2003 / msssim.m, in float64, directly on
-    x and y (no u/v rewrite, no centring, no skipping)."""
-    x, y = a.astype(np.float64), b.astype(np.float64)
-    t = np.arange(11) - 5.0
-    win = np.exp(-(t[:, None] ** 2 + t[None, :] ** 2) / (2 * 1.5**2))
-    win /= win.sum()
-    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
-    result = 1.0
-    for j, beta in enumerate([0.0448, 0.2856, 0.3001, 0.2363, 0.1333]):
-        mx, my = correlate2d(x, win, "valid"), correlate2d(y, win, "valid")
-        sxx = correlate2d(x * x, win, "valid") - mx * mx
-        syy = correlate2d(y * y, win, "valid") - my * my
-        sxy = correlate2d(x * y, win, "valid") - mx * my
-        cs = (2 * sxy + c2) / (sxx + syy + c2)
-        if j < 4:
-            value = cs.mean()
-            x, y = (np.pad(z, ((0, 1), (0, 1)), mode="symmetric") for z in (x, y))
-            x, y = ((z[:-1, :-1] + z[1:, :-1] + z[:-1, 1:] + z[1:, 1:]) / 4 for z in (x, y))
-            x, y = x[::2, ::2], y[::2, ::2]
-        else:
-            value = (((2 * mx * my + c1) / (mx * mx + my * my + c1)) * cs).mean()
-        result *= max(value, 0.0) ** beta
-    return result
-
-
-def _textured(h: int, w: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    smooth = gaussian_filter(rng.normal(0, 1, (h, w)), 6)
-    img = 128 + 90 * smooth / np.abs(smooth).max() + rng.normal(0, 8, (h, w))
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
 
 def _poke(a: np.ndarray, points: list[tuple[int, int]]) -> np.ndarray:
@@ -64,7 +31,7 @@ def _pairs() -> list[tuple[str, np.ndarray, np.ndarray]]:
     """Frame pairs whose differences sit on every border, corner, tile and strip edge."""
     out = []
     for h, w in ((176, 192), (181, 203), (161, 161), (170, 333)):
-        a = _textured(h, w, seed=h + w)
+        a = textured(h, w, seed=h + w)
         out.append((f"{h}x{w} identical", a, a.copy()))
         noisy = np.clip(a + np.random.default_rng(1).normal(0, 6, a.shape), 0, 255)
         out.append((f"{h}x{w} different everywhere", a, noisy.astype(np.uint8)))
@@ -76,7 +43,7 @@ def _pairs() -> list[tuple[str, np.ndarray, np.ndarray]]:
     # tile (_TILE output columns) and strip (_STRIP output rows) edges of every scale, in
     # frame coordinates: T 2^j - 1 and T 2^j, plus the halo's reach (k - 1 = 10 samples)
     # beyond them
-    a = _textured(360, 640, seed=9)
+    a = textured(360, 640, seed=9)
     for j in range(3):
         for offset in (-11, -10, -1, 0, 9, 10):
             p = _TILE * 2**j + offset
@@ -138,7 +105,7 @@ def _full_frame_scores(ref: np.ndarray, dist: np.ndarray, channel: str) -> dict[
 
 @pytest.mark.parametrize("channel", ["y", "rgb"])
 def test_frame_scores_equal_the_full_computation(channel: str) -> None:
-    a = np.stack([_textured(181, 203, seed=s) for s in (1, 2, 3)], axis=-1)
+    a = np.stack([textured(181, 203, seed=s) for s in (1, 2, 3)], axis=-1)
     b = a.copy()
     b[40:90, 100:160] //= 2
     b[180, 0] = 7  # a corner sample of the partial bottom block row
@@ -168,7 +135,7 @@ def _halves(lo: int, hi: int, sigma: float, seed: int) -> tuple[np.ndarray, np.n
 
 
 def _extreme_pairs() -> list[tuple[str, np.ndarray, np.ndarray]]:
-    t = _textured(200, 240, seed=21)
+    t = textured(200, 240, seed=21)
     rng = np.random.default_rng(22)
     blurred = np.round(gaussian_filter(t.astype(np.float64), 1.5)).astype(np.uint8)
     bright = np.full((180, 200), 235, np.uint8)
@@ -198,16 +165,35 @@ EXTREMES = _extreme_pairs()
 
 @pytest.mark.parametrize("name,a,b", EXTREMES, ids=[p[0] for p in EXTREMES])
 def test_msssim_within_1e7_of_the_float64_definition(name, a, b) -> None:
-    assert abs(msssim(a, b) - _msssim_definition(a, b)) <= 1e-7
+    assert abs(msssim(a, b) - msssim_definition(a, b)) <= 1e-7
 
 
 def test_msssim_flat_black_against_flat_white_exactly() -> None:
     # the issue's case: 0.7663138 before (1.0e-4 off); the definition gives 0.7662115
     a, b = np.full((170, 190), 16, np.uint8), np.full((170, 190), 235, np.uint8)
     assert msssim(a, b) == pytest.approx(0.76621148547, abs=1e-8)
-    assert _msssim_definition(a, b) == pytest.approx(0.76621148547, abs=1e-10)
+    assert msssim_definition(a, b) == pytest.approx(0.76621148547, abs=1e-10)
 
 
 @pytest.mark.parametrize("name,a,b", PAIRS[::7], ids=[p[0] for p in PAIRS[::7]])
 def test_msssim_skipped_pairs_within_1e7_of_the_definition(name, a, b) -> None:
-    assert abs(msssim(a, b) - _msssim_definition(a, b)) <= 1e-7
+    assert abs(msssim(a, b) - msssim_definition(a, b)) <= 1e-7
+
+
+@pytest.mark.parametrize("shape", [(176, 192), (181, 203), (24, 16)])
+def test_change_map_rows_and_blocks(shape: tuple[int, int]) -> None:
+    # rows and 8x8 blocks read as 8-byte words (widths that are multiples of 8) or sample by
+    # sample (the others) against the direct definition
+    h, w = shape
+    a = np.random.default_rng(3).integers(0, 256, shape).astype(np.uint8)
+    b = a.copy()
+    for i, j in [(0, 0), (h - 1, w - 1), (h // 2, 7), (9, w // 2), (h - 1, 0)]:
+        b[i, j] ^= 1
+    changes = find_changes(a, b)
+    differ = a != b
+    assert (changes.rows == differ.any(axis=1)).all()
+    hb, wb = h // 8, w // 8
+    assert (changes.blocks == differ[:hb * 8, :wb * 8].reshape(hb, 8, wb, 8).any(axis=(1, 3))
+            ).all()
+    rows = np.flatnonzero(differ.any(axis=1))
+    assert [r for a0, a1 in changes.row_bands() for r in range(a0, a1)] == rows.tolist()

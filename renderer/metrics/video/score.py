@@ -315,9 +315,18 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
                     per_frame[k].append(vals)
                 bar.update()
 
+        # PSNR alone costs a fraction of a millisecond per frame, less than handing the frame
+        # to a worker thread and its result back: it runs here, between the decoders' frames
+        inline = set(metrics) <= {"psnr"}
         try:
             for frames in _lockstep([ref_path, *dist_paths], all_infos, kind, encode_as, n,
                                     stop):
+                if inline:  # IPP is off in this thread too (_opencv_settings)
+                    for k, vals in enumerate(_frame_scores(frames[0], frames[1:], metrics,
+                                                           channel)):
+                        per_frame[k].append(vals)
+                    bar.update()
+                    continue
                 pending.append(pool.submit(_frame_scores, frames[0], frames[1:], metrics,
                                            channel))
                 collect(keep=2 * workers - 1)
