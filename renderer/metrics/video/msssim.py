@@ -22,7 +22,7 @@ with beta = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333). The clamp at 0 is ours: ms
 return a complex number for a negative mean (anti-correlated images); 0 is the natural floor.
 
 Implementation: the separable Gaussian is OpenCV's ``sepFilter2D`` (SIMD, float32), run on
-strips of rows that stay in cache and cropped to the 'valid' region: the border OpenCV pads
+strips of 128 output rows and cropped to the 'valid' region: the border OpenCV pads
 is exactly the part cropped away. The formulas are evaluated on u = x + y and v = x - y
 (exact algebraic rewrite, see ``_scale_terms``), which needs four filtered maps instead of
 five. Only windows that see a changed sample are filtered; every other position is 1
@@ -38,13 +38,15 @@ import threading
 import cv2
 import numpy as np
 
+from renderer.metrics.video.changes import rows_changed
+
 WEIGHTS = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333)
 WINDOW = 11
 SIGMA = 1.5
 K1, K2, L = 0.01, 0.03, 255.0
 # Input types OpenCV's arithmetic takes as they are (8-bit frames are exact in float32 too).
 _OPENCV_INPUTS = {np.dtype(np.uint8), np.dtype(np.float32), np.dtype(np.float64)}
-_STRIP = 64  # output rows per strip: the maps of a strip fit in a 2 MB L2 cache
+_STRIP = 128  # output rows per strip: half the strips and halo rows of 64 (~15 % less CPU)
 _TILE = 64  # output columns per tile: skipping's unit, a multiple of the SIMD width
 _U_NEAR = 16.0  # a strip's u centre closer than this to the pair's mean is not applied
 _V_STEP = 8.0  # v centres are multiples of this: tiles with small changes share the centre 0
@@ -107,14 +109,6 @@ def _mask(shape: tuple[int, int]) -> np.ndarray:
     mask = masks[shape]
     mask.fill(0)
     return mask
-
-
-def rows_changed(changed: np.ndarray) -> np.ndarray:
-    """Which rows of a uint8 change map hold a non-zero sample (read as 8-byte words
-    where the rows allow: OpenCV's reduce to a column is far slower)."""
-    if changed.shape[1] % 8 == 0 and changed.flags.c_contiguous:
-        return changed.view(np.uint64).any(axis=1)
-    return changed.any(axis=1)
 
 
 def _work(count: int, rows: int, width: int, dtype: type) -> list[np.ndarray]:
@@ -280,6 +274,9 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
                 num, den = ratio[:n], sq[:n]
                 cv2.accumulateSquare(mu, neg_var_u)
                 cv2.accumulateSquare(mv, neg_var_v)
+                # cs itself, not its excess -2 sigma_v^2 / den over 1: rounding cs to float32
+                # absorbs sigma_v^2's own float32 error where the window is flat (flat Y 16
+                # against flat 235: 2e-9 from the definition, the excess 1.4e-8)
                 cv2.addWeighted(neg_var_u, -1.0, neg_var_v, 1.0, two_c2, dst=num)
                 cv2.addWeighted(neg_var_u, -1.0, neg_var_v, -1.0, two_c2, dst=den)
                 cv2.divide(num, den, dst=num)
@@ -356,7 +353,8 @@ def msssim_counted(reference: np.ndarray, distorted: np.ndarray, *, weights=WEIG
     u, v = maps[0]
     # u is centred on the pair's mean (an integer: exact), which its downsampled maps keep;
     # strips whose changed samples lie far from it are centred again (``_centres``)
-    offset = float(np.rint(0.5 * (cv2.mean(reference)[0] + cv2.mean(distorted)[0])))
+    # (from every 8th row: a centre needs to be near the level, not precise)
+    offset = float(np.rint(0.5 * (cv2.mean(reference[::8])[0] + cv2.mean(distorted[::8])[0])))
     cv2.addWeighted(reference[b0:b1], 1.0, distorted[b0:b1], 1.0, -2.0 * offset,
                     dst=u[b0:b1], dtype=cv2.CV_32F)
     cv2.subtract(reference[b0:b1], distorted[b0:b1], dst=v[b0:b1], dtype=cv2.CV_32F)
