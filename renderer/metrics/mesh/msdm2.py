@@ -36,7 +36,7 @@ import numpy as np
 
 from renderer.metrics.mesh.correspondence import vertex_projection
 from renderer.metrics.mesh.curvature import mean_curvatures
-from renderer.metrics.mesh.neighbourhood import pairs
+from renderer.metrics.mesh.neighbourhood import pair_matrix, pairs, symmetric_sums
 from renderer.metrics.mesh.surface import Surface
 
 SCALES = (0.002, 0.003, 0.004)     # curvature radius / maxdim (MEPP2: 0.002 + 0.001 i)
@@ -69,89 +69,130 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
     curv_a = [c * maxdim for c in mean_curvatures(a, radii)]
     curv_b = [proj.interpolate(b, c * maxdim) for c in mean_curvatures(b, radii)]
     matched = proj.point
-    points = a.points
-    n = len(points)
+    n = len(a.points)
     hoods = [NEIGHBOURHOOD * r for r in radii]
-    indptr, neighbours = a.adjacency
-    degree = np.diff(indptr)
-    max_edge = _max_edge(a)
-    i, j, d2 = pairs(points, a.components, max(hoods))
+    star = _Star(a, matched)
+    # One pair list at the largest radius; the smaller scales are subsets of it.
+    i, j, d2 = pairs(a.points, a.components, max(hoods))
+    dm = matched[i] - matched[j]
+    dm2 = np.einsum("ij,ij->i", dm, dm)
+    del dm
     local = np.zeros(n)
-    for k, h in enumerate(hoods):
+    for h, ca, cb in zip(hoods, curv_a, curv_b, strict=True):
         h2 = h * h
-        ca, cb = curv_a[k], curv_b[k]
-        # The centre itself: distance 0 on both sides, weight 1.
-        sums = np.stack([np.ones(n), ca, ca * ca, np.ones(n), cb, cb * cb, ca, ca * cb], 1)
-        for lo in range(0, len(i), _CHUNK):
-            pi, pj, pd2 = i[lo:lo + _CHUNK], j[lo:lo + _CHUNK], d2[lo:lo + _CHUNK]
-            inside = pd2 < h2
-            pi, pj, pd2 = pi[inside], pj[inside], pd2[inside]
-            dm = matched[pi] - matched[pj]
-            w1 = np.exp(-2.0 * pd2 / h2)
-            w2 = np.exp(-2.0 * np.einsum("ij,ij->i", dm, dm) / h2)
-            # Each unordered pair is a neighbour of both its ends.
-            for centre, other in ((pi, pj), (pj, pi)):
-                _accumulate(sums, centre, w1, w2, ca[other], cb[other], n)
-            # Vertices within one incident edge of the sphere may start an edge leaving it.
-            for centre, other in ((pi, pj), (pj, pi)):
-                band = pd2 >= np.where(max_edge[other] < h, (h - max_edge[other]) ** 2, 0.0)
-                _crossings(sums, centre[band], other[band], pd2[band], h, points, matched,
-                           ca, cb, indptr, neighbours, degree)
-        own = np.flatnonzero(max_edge >= h)
-        _crossings(sums, own, own, np.zeros(len(own)), h, points, matched, ca, cb, indptr,
-                   neighbours, degree)
+        inside = d2 < h2
+        pi, pj, pd2 = i[inside], j[inside], d2[inside]
+        w1 = pair_matrix(pi, pj, np.exp(-2.0 * pd2 / h2), n)
+        w2 = pair_matrix(pi, pj, np.exp(-2.0 * dm2[inside] / h2), n)
+        # Columns: w1, w1 C_A, w1 C_A², w2, w2 C_B, w2 C_B², w2 C_A, w2 C_A C_B.
+        sums = np.hstack([symmetric_sums(w1, np.stack([np.ones(n), ca, ca * ca], 1)),
+                          symmetric_sums(w2, np.stack([np.ones(n), cb, cb * cb, ca,
+                                                       ca * cb], 1))])
+        del w1, w2
+        # Vertices within one incident edge of the sphere may start an edge leaving it:
+        # (centre, inside vertex) in both orientations, and the centre itself.
+        reach = np.where(star.max_edge < h, (h - star.max_edge) ** 2, 0.0)
+        near_j = pd2 >= reach[pj]
+        near_i = pd2 >= reach[pi]
+        own = np.flatnonzero(star.max_edge >= h)
+        centre = np.concatenate([pi[near_j], pj[near_i], own])
+        inner = np.concatenate([pj[near_j], pi[near_i], own])
+        del pi, pj
+        du2 = np.concatenate([pd2[near_j], pd2[near_i], np.zeros(len(own))])
+        del pd2, near_i, near_j
+        for lo in range(0, len(centre), _CHUNK):
+            part = slice(lo, lo + _CHUNK)
+            star.crossings(sums, centre[part], inner[part], du2[part], h, ca, cb)
         local += _local(sums)
     local /= len(radii)
     value = float(np.mean(local ** MINKOWSKI) ** (1.0 / MINKOWSKI))
     return Direction(value, local)
 
 
-_CHUNK = 1 << 20  # pairs per step: bounds the crossing records' memory
+_CHUNK = 1 << 19  # (centre, vertex) records per step: bounds the edge records' memory
 
 
-def _accumulate(sums: np.ndarray, centre: np.ndarray, w1: np.ndarray, w2: np.ndarray,
-                c1: np.ndarray, c2: np.ndarray, n: int) -> None:
-    terms = (w1, w1 * c1, w1 * c1 * c1, w2, w2 * c2, w2 * c2 * c2, w2 * c1, w2 * c1 * c2)
-    for col, term in enumerate(terms):
-        sums[:, col] += np.bincount(centre, term, minlength=n)
+class _Star:
+    """Each vertex's outgoing edges: the far ends' points in one (N, PADDED, 3) table
+    (padded with the vertex itself, whose edge of length 0 never leaves a ball), so that
+    testing every edge of a (centre, vertex) record is one dense gather; vertices of higher
+    degree (poles, fans) go through the CSR adjacency."""
 
+    PADDED = 8
 
-def _crossings(sums: np.ndarray, centre: np.ndarray, u: np.ndarray, du2: np.ndarray,
-               h: float, points: np.ndarray, matched: np.ndarray, ca: np.ndarray,
-               cb: np.ndarray, indptr: np.ndarray, neighbours: np.ndarray,
-               degree: np.ndarray) -> None:
-    """Add the sphere-crossing points of the edges (u, w) leaving each centre's ball."""
-    if not len(u):
-        return
-    reps = degree[u]
-    total = int(reps.sum())
-    rec = np.repeat(np.arange(len(u), dtype=np.int64), reps)
-    slot = np.repeat(indptr[u] - np.r_[0, np.cumsum(reps)[:-1]], reps) + np.arange(total)
-    w = neighbours[slot]
-    c = centre[rec]
-    # Most edges of a vertex inside the ball stay inside: test the far end first, as the
-    # pair lists measure distance, and do the rest only for the edges that leave.
-    rel_w = points[w] - points[c]
-    out = np.einsum("ij,ij->i", rel_w, rel_w) >= h * h
-    rec, w, c = rec[out], w[out], c[out]
-    uu = u[rec]
-    step = points[w] - points[uu]
-    b = np.einsum("ij,ij->i", step, points[uu] - points[c])
-    a = np.einsum("ij,ij->i", step, step)
-    keep = ((uu == c) | (b > 0.0)) & (a > 0.0)
-    if not keep.any():
-        return
-    c, uu, w, b, a = c[keep], uu[keep], w[keep], b[keep], a[keep]
-    d2u = du2[rec[keep]]
-    h2 = h * h
-    t = np.clip((-b + np.sqrt(np.maximum(b * b - a * (d2u - h2), 0.0))) / a, 0.0, 1.0)
-    c1 = (1.0 - t) * ca[uu] + t * ca[w]
-    c2 = (1.0 - t) * cb[uu] + t * cb[w]
-    # On the sphere d = h, so w1 = exp(-2); the matched point moves along the matched edge.
-    m = matched[uu] + t[:, None] * (matched[w] - matched[uu]) - matched[c]
-    w1 = np.full(len(c), np.exp(-2.0))
-    w2 = np.exp(-2.0 * np.einsum("ij,ij->i", m, m) / h2)
-    _accumulate(sums, c, w1, w2, c1, c2, len(sums))
+    def __init__(self, surface: Surface, matched: np.ndarray) -> None:
+        self.points = surface.points
+        self.matched = matched
+        self.indptr, self.neighbours = surface.adjacency
+        self.degree = np.diff(self.indptr)
+        self.max_edge = _max_edge(surface)
+        n, width = len(self.points), self.PADDED
+        column = np.arange(len(self.neighbours)) - np.repeat(self.indptr[:-1], self.degree)
+        fits = column < width
+        self.table = np.repeat(np.arange(n), width).reshape(n, width)
+        self.table[np.repeat(np.arange(n), self.degree)[fits], column[fits]] = \
+            self.neighbours[fits]
+        self.far = self.points[self.table]
+
+    def _outgoing(self, centre: np.ndarray, u: np.ndarray,
+                  h2: float) -> tuple[np.ndarray, np.ndarray]:
+        """(record, far end w) of every edge (u, w) whose far end is outside the centre's
+        ball. The distance is computed as the pair lists compute it, so that "w is outside"
+        agrees with w not being listed as inside."""
+        small = self.degree[u] <= self.PADDED
+        rows = np.flatnonzero(small)
+        rel = self.far[u[rows]] - self.points[centre[rows]][:, None, :]
+        at, col = np.nonzero(np.einsum("ijk,ijk->ij", rel, rel) >= h2)
+        del rel
+        rec, w = [rows[at]], [self.table[u[rows[at]], col]]
+        big = np.flatnonzero(~small)
+        if len(big):
+            reps = self.degree[u[big]]
+            row = np.repeat(big, reps)
+            slot = np.repeat(self.indptr[u[big]] - (np.cumsum(reps) - reps), reps) \
+                + np.arange(int(reps.sum()))
+            far = self.neighbours[slot]
+            rel = self.points[far] - self.points[centre[row]]
+            out = np.einsum("ij,ij->i", rel, rel) >= h2
+            rec.append(row[out])
+            w.append(far[out])
+        return np.concatenate(rec), np.concatenate(w)
+
+    def crossings(self, sums: np.ndarray, centre: np.ndarray, u: np.ndarray,
+                  du2: np.ndarray, h: float, ca: np.ndarray, cb: np.ndarray) -> None:
+        """Add the sphere-crossing points of the edges (u, w) leaving each centre's ball
+        (u inside, w outside, and going outwards: u = centre or (w - u) . (u - centre) >
+        0), with curvature and matched point interpolated along the edge."""
+        if not len(u):
+            return
+        points, matched = self.points, self.matched
+        rec, w = self._outgoing(centre, u, h * h)
+        c, uu = centre[rec], u[rec]
+        pu = points[uu]
+        step = points[w] - pu
+        b = np.einsum("ij,ij->i", step, pu - points[c])
+        a = np.einsum("ij,ij->i", step, step)
+        keep = ((uu == c) | (b > 0.0)) & (a > 0.0)
+        if not keep.any():
+            return
+        c, uu, w, b, a = c[keep], uu[keep], w[keep], b[keep], a[keep]
+        d2u = du2[rec[keep]]
+        h2 = h * h
+        t = np.clip((-b + np.sqrt(np.maximum(b * b - a * (d2u - h2), 0.0))) / a, 0.0, 1.0)
+        c1 = (1.0 - t) * ca[uu] + t * ca[w]
+        c2 = (1.0 - t) * cb[uu] + t * cb[w]
+        # On the sphere d = h, so w1 = exp(-2); the matched point moves along the matched
+        # edge.
+        m = matched[uu] + t[:, None] * (matched[w] - matched[uu]) - matched[c]
+        w1 = np.exp(-2.0)
+        w2 = np.exp(-2.0 * np.einsum("ij,ij->i", m, m) / h2)
+        n = len(sums)
+        terms = (None, c1, c1 * c1)
+        for col, term in enumerate(terms):
+            sums[:, col] += w1 * (np.bincount(c, minlength=n) if term is None
+                                  else np.bincount(c, term, minlength=n))
+        for col, term in enumerate((w2, w2 * c2, w2 * c2 * c2, w2 * c1, w2 * c1 * c2), 3):
+            sums[:, col] += np.bincount(c, term, minlength=n)
 
 
 def _local(s: np.ndarray) -> np.ndarray:

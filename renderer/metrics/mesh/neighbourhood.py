@@ -3,7 +3,9 @@ large ones.
 
 Small balls (MSDM2's curvature and neighbourhoods, up to 2 % of the bounding box: ~150
 vertices each on 250k) are listed as pairs by scipy's k-d tree (``query_pairs``, each
-unordered pair once, C++), and reduced with bincount.
+unordered pair once, C++), sorted by their first point, and reduced as sparse CSR
+matrices of weights times dense columns (scipy, C++): one pass per scale and weight for
+all the statistics of both orientations.
 
 MSDM2 and SDCD sum functions of the vertices within a radius h of each vertex. SDCD's
 largest radius (10 % of the bounding box) holds thousands of vertices on a 250k-vertex mesh,
@@ -106,16 +108,37 @@ def gram(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def pairs(points: np.ndarray, labels: np.ndarray, radius: float,
           tree: object | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every unordered pair (i < j) of points of the same label closer than ``radius``:
-    (i, j, squared distance). The point itself is not listed."""
+    (i, j, squared distance), sorted by i (the rows of a CSR matrix). The point itself is
+    not listed."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(points) if tree is None else tree
     found = tree.query_pairs(radius, output_type="ndarray")
+    # Sorted by the first index so that weighted sums over the pairs are sparse CSR
+    # products (one pass per scale for all statistics) rather than a bincount per term.
+    found = found[np.argsort(found[:, 0])]
     i = found[:, 0].astype(np.int64)
     j = found[:, 1].astype(np.int64)
+    del found
     keep = labels[i] == labels[j]
-    i, j = i[keep], j[keep]
+    if not keep.all():
+        i, j = i[keep], j[keep]
     d = points[i] - points[j]
     d2 = np.einsum("ij,ij->i", d, d)
     inside = d2 < radius * radius
     return i[inside], j[inside], d2[inside]
+
+
+def pair_matrix(i: np.ndarray, j: np.ndarray, weight: np.ndarray, n: int):  # noqa: ANN201
+    """The (n, n) CSR matrix of weights on pairs (i, j) sorted by i (from ``pairs``)."""
+    from scipy.sparse import csr_matrix
+
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(i, minlength=n), out=indptr[1:])
+    return csr_matrix((weight, j, indptr), shape=(n, n))
+
+
+def symmetric_sums(matrix, x: np.ndarray) -> np.ndarray:  # noqa: ANN001 - a csr_matrix
+    """sum over the pairs of both orientations and the point itself (weight 1) of weight *
+    x[other end], per point: (I + M + Mᵀ) x for the upper-triangular M of ``pair_matrix``."""
+    return x + matrix @ x + matrix.T @ x

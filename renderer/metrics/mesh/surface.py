@@ -168,7 +168,15 @@ def _weld(positions: np.ndarray, faces: np.ndarray,
     points = unique[used]
     if float(np.max(points.max(0) - points.min(0))) == 0.0:
         raise RendererError(f"{source}: mesh has zero size (all vertices at one point)")
-    return points, compact[welded], proper, compact[inverse]
+    # Points in the k-d tree's leaf order: neighbours in space get nearby indices, so the
+    # neighbourhood sums' gathers stay in cache (unique_rows' byte order scatters them).
+    from scipy.spatial import cKDTree
+
+    order = cKDTree(points).indices
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    compact = np.where(compact >= 0, rank[np.maximum(compact, 0)], -1)
+    return points[order], compact[welded], proper, compact[inverse]
 
 
 def surface_from_model(model: Model) -> Surface:
