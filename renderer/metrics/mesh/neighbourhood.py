@@ -13,8 +13,9 @@ about 10^9 pairs per scale, so pairs are never listed: the points are bucketed i
 cubic cells (sorted so that each cell's points are contiguous), and each block of query
 points (one cell) is compared with the points of the cells that can lie within h of it,
 giving one dense |block| x |candidates| matrix of squared distances (a matrix product,
-centred on the block so it loses nothing to cancellation). Consumers reduce each block at
-once (masked matrix products), so memory stays at one block.
+centred on the block so it loses nothing to cancellation). Candidate cells come nearest
+first, so each smaller radius reads only a prefix of the columns. Consumers reduce each
+block at once (masked matrix products), so memory stays at one block per worker.
 
 "Connected" neighbourhoods: points are bucketed by (connected component, cell), so a block
 only meets points of its own connected component of the welded mesh. Two sheets of one
@@ -32,27 +33,48 @@ import numpy as np
 
 # Points per query block a cell should hold: enough for matrix products to pay, few enough
 # that the candidate region stays close to the ball.
-_BLOCK_POINTS = 96
+_BLOCK_POINTS = 48
 
 
 @dataclass(frozen=True)
 class Block:
     rows: np.ndarray    # (Q,) query point indices
-    cols: np.ndarray    # (C,) candidate point indices (every point within h of a row)
-    d2: np.ndarray      # (Q, C) squared distances
+    cols: np.ndarray    # (C,) candidate point indices, nearest cells first
+    centred_rows: np.ndarray    # (Q, 3) the rows' points minus the block's centre
+    centred_cols: np.ndarray    # (C, 3) the candidates' points minus the block's centre
+    cell_gap2: np.ndarray       # squared gap to each candidate cell, ascending
+    cell_end: np.ndarray        # end of each candidate cell's columns
+
+    def width(self, radius: float) -> int:
+        """How many leading columns hold every candidate within ``radius`` of a row."""
+        cells = int(np.searchsorted(self.cell_gap2, radius * radius, side="left"))
+        return int(self.cell_end[cells - 1]) if cells else 0
+
+    def squared_distances(self, width: int, out: np.ndarray) -> np.ndarray:
+        """(Q, width) squared distances to the first ``width`` columns, written to ``out``
+        (a flat scratch buffer, reused so that no block pays for fresh pages)."""
+        q, c = self.centred_rows, self.centred_cols[:width]
+        d2 = out[:len(q) * width].reshape(len(q), width)
+        np.matmul(-2.0 * q, c.T, out=d2)
+        d2 += np.einsum("ij,ij->i", q, q)[:, None]
+        d2 += np.einsum("ij,ij->i", c, c)[None, :]
+        return np.maximum(d2, 0.0, out=d2)
 
 
 def _cell_size(points: np.ndarray, radius: float, area: float) -> float:
     # A cell of side s meets about 1.5 s^2 of surface; aim for _BLOCK_POINTS per cell.
     density = len(points) / max(area, 1e-300)
     target = np.sqrt(_BLOCK_POINTS / (1.5 * density))
-    return float(max(target, radius / 4))
+    return float(max(target, radius / 8))
 
 
 def blocks(points: np.ndarray, labels: np.ndarray, radius: float, area: float,
-           dtype: type = np.float64) -> Iterator[Block]:
+           part: tuple[int, int] = (0, 1)) -> Iterator[Block]:
     """Every point of ``points`` as a row of exactly one block; each block's columns hold
-    all points of the same label within ``radius`` of any of its rows (and some more)."""
+    all points of the same label within ``radius`` of any of its rows (and some more),
+    cell by cell in order of their gap to the block's cell, so that a smaller radius needs
+    only a prefix of them (``Block.width``). ``part`` = (k, parts): only every parts-th
+    block from the k-th, for workers that share the blocks."""
     n = len(points)
     if n == 0:
         return
@@ -70,39 +92,31 @@ def blocks(points: np.ndarray, labels: np.ndarray, radius: float, area: float,
     starts = np.flatnonzero(np.r_[True, sorted_code[1:] != sorted_code[:-1]])
     ends = np.r_[starts[1:], n]
     cell_code = sorted_code[starts]
-    # Offsets whose cells can hold a point within radius of a point of the centre cell.
+    # Offsets whose cells can hold a point within radius of a point of the centre cell,
+    # nearest first.
     r = np.arange(-reach, reach + 1)
     off = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     gap = np.maximum(np.abs(off) - 1, 0) * size
-    off = off[np.einsum("ij,ij->i", gap, gap) < radius * radius]
+    gap2 = np.einsum("ij,ij->i", gap, gap)
+    near = np.flatnonzero(gap2 < radius * radius)
+    near = near[np.argsort(gap2[near], kind="stable")]
+    off, gap2 = off[near], gap2[near]
     delta = (off[:, 0] * span[1] + off[:, 1]) * span[2] + off[:, 2]
-    sorted_points = points[order].astype(dtype)
-    for cell in range(len(starts)):
+    sorted_points = points[order]
+    k, parts = part
+    for cell in range(k, len(starts), parts):
         want = cell_code[cell] + delta
         at = np.minimum(np.searchsorted(cell_code, want), len(cell_code) - 1)
-        at = at[cell_code[at] == want]
+        found = cell_code[at] == want
+        at = at[found]
         lengths = ends[at] - starts[at]
-        total = int(lengths.sum())
-        cols_sorted = np.repeat(starts[at] - np.r_[0, np.cumsum(lengths)[:-1]], lengths) \
-            + np.arange(total)
+        cell_end = np.cumsum(lengths)
+        cols_sorted = np.repeat(starts[at] - (cell_end - lengths), lengths) \
+            + np.arange(int(cell_end[-1]))
         q = sorted_points[starts[cell]:ends[cell]]
         centre = q.mean(axis=0)
-        q = q - centre
-        c = sorted_points[cols_sorted] - centre
-        d2 = (np.einsum("ij,ij->i", q, q)[:, None] + np.einsum("ij,ij->i", c, c)[None, :]
-              - 2.0 * (q @ c.T))
-        np.maximum(d2, 0.0, out=d2)
-        yield Block(order[starts[cell]:ends[cell]], order[cols_sorted], d2)
-
-
-def gram(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Squared distances between the rows of a and b, centred on a's mean."""
-    centre = a.mean(axis=0)
-    a = a - centre
-    b = b - centre
-    d2 = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :] \
-        - 2.0 * (a @ b.T)
-    return np.maximum(d2, 0.0, out=d2)
+        yield Block(order[starts[cell]:ends[cell]], order[cols_sorted], q - centre,
+                    sorted_points[cols_sorted] - centre, gap2[found], cell_end)
 
 
 def pairs(points: np.ndarray, labels: np.ndarray, radius: float,

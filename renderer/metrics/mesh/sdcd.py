@@ -22,7 +22,10 @@ the d are centred on their mean first so that the one-pass variance loses nothin
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from renderer.metrics.mesh.correspondence import vertex_projection
 from renderer.metrics.mesh.curvature import mean_curvatures
@@ -51,16 +54,8 @@ def sdcd(reference: Surface, distorted: Surface, a: float = DEFAULT_A,
         d = (c_hat - c) / (np.maximum(c_hat, c) + a)
         values.append(d - d.mean())
     n = len(distorted.points)
-    moments = [np.stack([np.ones(n), d, d * d], axis=1) for d in values]
-    sums = np.zeros((len(hoods), n, 3))
-    largest = max(hoods)
-    for block in blocks(distorted.points, distorted.components, largest,
-                        float(distorted.face_areas.sum()), dtype=np.float64):
-        for k, h in enumerate(hoods):
-            # float64: the variance is a difference of two sums, and its square root
-            # magnifies what float32 would leave of it (1e-9 becomes 3e-5).
-            mask = (block.d2 < h * h).astype(np.float64)
-            sums[k, block.rows] = mask @ moments[k][block.cols]
+    sums = ball_moments(distorted.points, distorted.components,
+                        float(distorted.face_areas.sum()), hoods, values)
     delta = np.zeros(n)
     for k in range(len(hoods)):
         count = sums[k, :, 0]
@@ -69,3 +64,39 @@ def sdcd(reference: Surface, distorted: Surface, a: float = DEFAULT_A,
         delta += np.clip(np.sqrt(var), 0.0, 1.0)
     delta /= len(hoods)
     return {"value": float(1.0 - np.sqrt(np.mean(delta * delta))), "local": delta}
+
+
+WORKERS = 2   # the machine's cores: blocks are shared out, each worker with one BLAS thread
+
+
+def ball_moments(points: np.ndarray, labels: np.ndarray, area: float,
+                 radii: list[float], fields: list[np.ndarray]) -> np.ndarray:
+    """(K, N, 3): for each radius h_k and point v, the count, sum and sum of squares of
+    fields[k] over the points of v's label within h_k of v (v included)."""
+    n = len(points)
+    moments = np.concatenate([np.stack([np.ones(n), d, d * d], axis=1) for d in fields], 1)
+    sums = np.zeros((len(radii), n, 3))
+
+    def work(part: int) -> None:
+        scratch, mask_scratch = np.empty(0), np.empty(0)
+        for block in blocks(points, labels, max(radii), area, part=(part, WORKERS)):
+            full = block.width(max(radii))
+            if len(block.rows) * full > len(scratch):
+                scratch = np.empty(len(block.rows) * full)
+                mask_scratch = np.empty(len(block.rows) * full)
+            d2 = block.squared_distances(full, scratch)
+            local = moments[block.cols]
+            for k, h in enumerate(radii):
+                width = block.width(h)
+                # float64: the variance is a difference of two sums, and its square root
+                # magnifies what float32 would leave of it (1e-9 becomes 3e-5). The mask
+                # is written as 0.0/1.0 straight into a reused buffer.
+                mask = mask_scratch[:len(block.rows) * width].reshape(-1, width)
+                np.less(d2[:, :width], h * h, out=mask)
+                sums[k, block.rows] = mask @ local[:width, 3 * k:3 * k + 3]
+
+    with threadpool_limits(limits=1, user_api="blas"), \
+            ThreadPoolExecutor(WORKERS) as pool:
+        for done in [pool.submit(work, part) for part in range(WORKERS)]:
+            done.result()
+    return sums
