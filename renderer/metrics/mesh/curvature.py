@@ -24,24 +24,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from renderer.metrics.mesh.neighbourhood import pairs
-from renderer.metrics.mesh.surface import Surface
-
-
-def _incident(surface: Surface) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """CSR of each point's incident edges: (indptr, edge index, other end)."""
-    key = "incident"
-    if key not in surface.cache:
-        edges, _ = surface.edges
-        n = len(surface.points)
-        ends = np.concatenate([edges[:, 0], edges[:, 1]])
-        other = np.concatenate([edges[:, 1], edges[:, 0]])
-        ids = np.concatenate([np.arange(len(edges)), np.arange(len(edges))])
-        order = np.argsort(ends, kind="stable")
-        indptr = np.zeros(n + 1, np.int64)
-        np.cumsum(np.bincount(ends, minlength=n), out=indptr[1:])
-        surface.cache[key] = (indptr, ids[order], other[order])
-    return surface.cache[key]
+from renderer.metrics.mesh.neighbourhood import chunked_sums, gather, pairs, sums_by
+from renderer.metrics.mesh.surface import STAR_WIDTH, Surface
 
 
 def curvature_tensors(surface: Surface, radii: Sequence[float]) -> list[np.ndarray]:
@@ -56,44 +40,50 @@ def curvature_tensors(surface: Surface, radii: Sequence[float]) -> list[np.ndarr
     outer = np.stack([unit[:, 0] ** 2, unit[:, 1] ** 2, unit[:, 2] ** 2,
                       unit[:, 0] * unit[:, 1], unit[:, 0] * unit[:, 2],
                       unit[:, 1] * unit[:, 2]], axis=1) * beta[:, None]
-    indptr, inc_edge, inc_other = _incident(surface)
-    degree = np.diff(indptr)
-    sums = [np.zeros((n, 6)) for _ in radii]
-    largest = max(radii)
-    i, j, d2 = pairs(points, surface.components, largest)
-    # Ordered (centre, inside vertex) pairs, the centre itself included.
+    star = surface.star
+    # One pair list at the largest radius; the smaller ones are subsets of it.
+    i, j, d2 = pairs(points, surface.components, max(radii))
+    # Ordered (centre, inside vertex) pairs, the centre itself included, then each one
+    # with the row(s) of the inside vertex's incident edges.
     everyone = np.arange(n)
     centre = np.concatenate([everyone, i, j])
     u = np.concatenate([everyone, j, i])
     du2 = np.concatenate([np.zeros(n), d2, d2])
-    # Each (centre, u) pair once per incident edge of u.
-    reps = degree[u]
-    total = int(reps.sum())
-    rec = np.repeat(np.arange(len(u)), reps)
-    slot = np.repeat(indptr[u] - np.r_[0, np.cumsum(reps)[:-1]], reps) + np.arange(total)
-    c, uu, e, w = centre[rec], u[rec], inc_edge[slot], inc_other[slot]
-    du2r = du2[rec]
-    step = points[w] - points[uu]
-    b = np.einsum("ij,ij->i", step, points[uu] - points[c])
-    a = np.einsum("ij,ij->i", step, step)
-    # Computed as the k-d tree pairs' distances are, so that "w is inside" agrees with w
-    # being listed as inside (each edge counted exactly once).
-    rel_w = points[w] - points[c]
-    dw2 = np.einsum("ij,ij->i", rel_w, rel_w)
-    for k, r in enumerate(radii):
-        r2 = r * r
-        keep = du2r < r2
-        inside_w = dw2 < r2
+    which, row = star.rows(u)
+    radii2 = [r * r for r in radii]
+
+    def work(part: slice) -> tuple[np.ndarray, np.ndarray]:
+        # Flat (record, incident edge) slots, free slots dropped.
+        slot = np.flatnonzero(star.edge[row[part]] >= 0)
+        w = star.other[row[part]].ravel()[slot]
+        e = star.edge[row[part]].ravel()[slot]
+        rows = which[part][slot // STAR_WIDTH]
+        c, uu, du2c = centre[rows], u[rows], du2[rows]
+        pc, pu, pw = gather(points, c), gather(points, uu), gather(points, w)
+        # Computed as the k-d tree pairs' distances are, so that "w is inside" agrees
+        # with w being listed as inside (each edge counted exactly once).
+        rel = pw - pc
+        dw2 = np.einsum("ij,ij->i", rel, rel)
+        step = np.subtract(pw, pu, out=pw)
+        b = np.einsum("ij,ij->i", step, np.subtract(pu, pc, out=rel))
+        a = np.einsum("ij,ij->i", step, step)
         # An edge with both ends inside is met from both ends: count it from one.
-        keep &= ~inside_w | (uu < w)
-        t = np.ones(len(c))
-        out = keep & ~inside_w
-        disc = np.maximum(b[out] ** 2 - a[out] * (du2r[out] - r2), 0.0)
-        t[out] = np.clip((-b[out] + np.sqrt(disc)) / np.maximum(a[out], 1e-300), 0.0, 1.0)
-        clipped = length[e[keep]] * t[keep]
-        contrib = outer[e[keep]] * clipped[:, None]
-        for col in range(6):
-            sums[k][:, col] = np.bincount(c[keep], contrib[:, col], minlength=n)
+        once = uu < w
+        sums = np.zeros((len(c), len(radii2), 6))
+        for k, r2 in enumerate(radii2):
+            inside_w = dw2 < r2
+            keep = (du2c < r2) & (~inside_w | once)
+            t = np.where(keep, 1.0, 0.0)
+            out = np.flatnonzero(keep & ~inside_w)
+            bo, ao = b[out], a[out]
+            disc = np.maximum(bo * bo - ao * (du2c[out] - r2), 0.0)
+            t[out] = np.clip((-bo + np.sqrt(disc)) / np.maximum(ao, 1e-300), 0.0, 1.0)
+            sums[:, k] = outer[e] * (length[e] * t)[:, None]
+        return sums_by(c, sums.reshape(len(c), -1).T)
+
+    del i, j, d2
+    total = chunked_sums(work, len(which), np.zeros((n, len(radii) * 6)))
+    sums = [total[:, 6 * k:6 * k + 6] for k in range(len(radii))]
     tensors = []
     for k, r in enumerate(radii):
         s = sums[k] / (np.pi * r * r)

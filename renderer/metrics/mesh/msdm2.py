@@ -30,7 +30,9 @@ The metric is MSDM2 = (MSDM2(D, R) + MSDM2(R, D)) / 2, in [0, 1], 0 for identica
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import repeat
 
 import numpy as np
 
@@ -100,16 +102,21 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
         del pi, pj
         du2 = np.concatenate([pd2[near_j], pd2[near_i], np.zeros(len(own))])
         del pd2, near_i, near_j
-        for lo in range(0, len(centre), _CHUNK):
-            part = slice(lo, lo + _CHUNK)
-            star.crossings(sums, centre[part], inner[part], du2[part], h, ca, cb)
+        parts = [slice(lo, lo + _CHUNK) for lo in range(0, len(centre), _CHUNK)]
+        # numpy releases the GIL in its loops: the chunks run on both cores.
+        with ThreadPoolExecutor(WORKERS) as pool:
+            for extra in pool.map(star.crossings, [centre[p] for p in parts],
+                                  [inner[p] for p in parts], [du2[p] for p in parts],
+                                  repeat(h), repeat(ca), repeat(cb)):
+                sums += extra
         local += _local(sums)
     local /= len(radii)
     value = float(np.mean(local ** MINKOWSKI) ** (1.0 / MINKOWSKI))
     return Direction(value, local)
 
 
-_CHUNK = 1 << 19  # (centre, vertex) records per step: bounds the edge records' memory
+_CHUNK = 1 << 18  # (centre, vertex) records per step: bounds the edge records' memory
+WORKERS = 2       # the machine's cores
 
 
 class _Star:
@@ -158,13 +165,16 @@ class _Star:
             w.append(far[out])
         return np.concatenate(rec), np.concatenate(w)
 
-    def crossings(self, sums: np.ndarray, centre: np.ndarray, u: np.ndarray,
-                  du2: np.ndarray, h: float, ca: np.ndarray, cb: np.ndarray) -> None:
-        """Add the sphere-crossing points of the edges (u, w) leaving each centre's ball
-        (u inside, w outside, and going outwards: u = centre or (w - u) . (u - centre) >
-        0), with curvature and matched point interpolated along the edge."""
+    def crossings(self, centre: np.ndarray, u: np.ndarray, du2: np.ndarray, h: float,
+                  ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+        """The sums (as _local reads them) over the sphere-crossing points of the edges
+        (u, w) leaving each centre's ball (u inside, w outside, and going outwards: u =
+        centre or (w - u) . (u - centre) > 0), with curvature and matched point
+        interpolated along the edge."""
+        n = len(self.points)
+        sums = np.zeros((n, 8))
         if not len(u):
-            return
+            return sums
         points, matched = self.points, self.matched
         rec, w = self._outgoing(centre, u, h * h)
         c, uu = centre[rec], u[rec]
@@ -174,7 +184,7 @@ class _Star:
         a = np.einsum("ij,ij->i", step, step)
         keep = ((uu == c) | (b > 0.0)) & (a > 0.0)
         if not keep.any():
-            return
+            return sums
         c, uu, w, b, a = c[keep], uu[keep], w[keep], b[keep], a[keep]
         d2u = du2[rec[keep]]
         h2 = h * h
@@ -186,13 +196,13 @@ class _Star:
         m = matched[uu] + t[:, None] * (matched[w] - matched[uu]) - matched[c]
         w1 = np.exp(-2.0)
         w2 = np.exp(-2.0 * np.einsum("ij,ij->i", m, m) / h2)
-        n = len(sums)
         terms = (None, c1, c1 * c1)
         for col, term in enumerate(terms):
             sums[:, col] += w1 * (np.bincount(c, minlength=n) if term is None
                                   else np.bincount(c, term, minlength=n))
         for col, term in enumerate((w2, w2 * c2, w2 * c2 * c2, w2 * c1, w2 * c1 * c2), 3):
             sums[:, col] += np.bincount(c, term, minlength=n)
+        return sums
 
 
 def _local(s: np.ndarray) -> np.ndarray:

@@ -26,7 +26,8 @@ the ~10^9 pairs. See docs/mesh-metrics.md.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,3 +157,38 @@ def symmetric_sums(matrix, x: np.ndarray) -> np.ndarray:  # noqa: ANN001 - a csr
     """sum over the pairs of both orientations and the point itself (weight 1) of weight *
     x[other end], per point: (I + M + Mᵀ) x for the upper-triangular M of ``pair_matrix``."""
     return x + matrix @ x + matrix.T @ x
+
+
+# Records per chunk of the record-wise work (MSDM2's sphere crossings, curvature's edges):
+# every temporary stays a few MB, which glibc's allocator recycles; fresh large arrays
+# would each pay a page fault per 4 kB.
+CHUNK = 1 << 15
+WORKERS = 2   # the machine's cores; numpy releases the GIL in its loops
+
+
+def chunked_sums(work: Callable[[slice], tuple[np.ndarray, np.ndarray]], total: int,
+                 out: np.ndarray) -> np.ndarray:
+    """Add ``work(part)`` = (points, rows) for parts of range(total), CHUNK at a time on
+    WORKERS threads, into ``out[points]`` (points distinct within a part)."""
+    parts = [slice(lo, lo + CHUNK) for lo in range(0, total, CHUNK)]
+    with ThreadPoolExecutor(WORKERS) as pool:
+        for where, rows in pool.map(work, parts):
+            out[where] += rows
+    return out
+
+
+def sums_by(index: np.ndarray, terms: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(distinct indices, their sums of each term): bincounts over the indices a chunk
+    meets, not over every point."""
+    where, inverse = np.unique(index, return_inverse=True)
+    rows = np.empty((len(where), len(terms)))
+    for col, term in enumerate(terms):
+        rows[:, col] = np.bincount(inverse, term, minlength=len(where))
+    return where, rows
+
+
+def gather(rows: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """rows[index] for a C-contiguous (N, K) array, through a view of each row as one
+    record: numpy's fast 1-D path, about twice as fast as its row-wise fancy indexing."""
+    record = np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))
+    return rows.view(record).ravel()[index].view(rows.dtype).reshape(len(index), -1)

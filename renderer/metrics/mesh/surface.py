@@ -29,6 +29,30 @@ GEOMETRY_SUFFIXES = (".off", ".ply")
 _IDS = itertools.count()
 
 
+STAR_WIDTH = 8   # slots per row of a point's incident edges: the degree of most points
+
+
+@dataclass(frozen=True)
+class Star:
+    """Every point's incident edges in rows of STAR_WIDTH slots, so that the edges of many
+    (centre, point) records are one dense gather (a point of higher degree, a pole or a
+    fan, takes several rows)."""
+
+    first: np.ndarray   # (N + 1,) each point's first row
+    other: np.ndarray   # (R, STAR_WIDTH) the edge's far end; the point itself in free slots
+    edge: np.ndarray    # (R, STAR_WIDTH) index into Surface.edges; -1 in free slots
+
+    def rows(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(index into ``points``, row) for every row of the stars of ``points``."""
+        count = self.first[points + 1] - self.first[points]
+        if len(count) and count.max() == 1:
+            return np.arange(len(points)), self.first[points]
+        which = np.repeat(np.arange(len(points)), count)
+        row = np.repeat(self.first[points] - (np.cumsum(count) - count), count) \
+            + np.arange(int(count.sum()))
+        return which, row
+
+
 @dataclass(eq=False)
 class Surface:
     """A welded triangle mesh (float64 points, int64 faces) and where it came from."""
@@ -93,6 +117,30 @@ class Surface:
         indptr = np.zeros(n + 1, np.int64)
         np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
         return indptr, cols
+
+    @cached_property
+    def star(self) -> Star:
+        """Each point's incident edges (of ``edges``) as rows of a fixed width."""
+        edges, _ = self.edges
+        n = len(self.points)
+        ends = np.concatenate([edges[:, 0], edges[:, 1]])
+        other = np.concatenate([edges[:, 1], edges[:, 0]])
+        ids = np.concatenate([np.arange(len(edges)), np.arange(len(edges))])
+        order = np.argsort(ends, kind="stable")
+        ends, other, ids = ends[order], other[order], ids[order]
+        degree = np.bincount(ends, minlength=n)
+        start = np.cumsum(degree) - degree
+        count = np.maximum(-(-degree // STAR_WIDTH), 1)
+        first = np.zeros(n + 1, np.int64)
+        np.cumsum(count, out=first[1:])
+        owner = np.repeat(np.arange(n), count)
+        k = np.arange(len(ends)) - start[ends]
+        row, col = first[ends] + k // STAR_WIDTH, k % STAR_WIDTH
+        table = np.repeat(owner[:, None], STAR_WIDTH, axis=1)
+        table[row, col] = other
+        edge = np.full(table.shape, -1, np.int64)
+        edge[row, col] = ids
+        return Star(first, table, edge)
 
     @cached_property
     def edges(self) -> tuple[np.ndarray, np.ndarray]:
