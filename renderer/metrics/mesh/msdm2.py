@@ -30,16 +30,22 @@ The metric is MSDM2 = (MSDM2(D, R) + MSDM2(R, D)) / 2, in [0, 1], 0 for identica
 from __future__ import annotations
 
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from itertools import repeat
+from functools import partial
 
 import numpy as np
 
 from renderer.metrics.mesh.correspondence import vertex_projection
 from renderer.metrics.mesh.curvature import mean_curvatures
-from renderer.metrics.mesh.neighbourhood import pair_matrix, pairs, symmetric_sums
-from renderer.metrics.mesh.surface import Surface
+from renderer.metrics.mesh.neighbourhood import (
+    chunked_sums,
+    gather,
+    pair_matrix,
+    pairs,
+    sums_by,
+    symmetric_sums,
+)
+from renderer.metrics.mesh.surface import STAR_WIDTH, Surface
 
 SCALES = (0.002, 0.003, 0.004)     # curvature radius / maxdim (MEPP2: 0.002 + 0.001 i)
 NEIGHBOURHOOD = 5.0                # neighbourhood radius / curvature radius (MEPP2)
@@ -73,7 +79,7 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
     matched = proj.point
     n = len(a.points)
     hoods = [NEIGHBOURHOOD * r for r in radii]
-    star = _Star(a, matched)
+    max_edge = _max_edge(a)
     # One pair list at the largest radius; the smaller scales are subsets of it.
     i, j, d2 = pairs(a.points, a.components, max(hoods))
     dm = matched[i] - matched[j]
@@ -93,116 +99,62 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
         del w1, w2
         # Vertices within one incident edge of the sphere may start an edge leaving it:
         # (centre, inside vertex) in both orientations, and the centre itself.
-        reach = np.where(star.max_edge < h, (h - star.max_edge) ** 2, 0.0)
+        reach = np.where(max_edge < h, (h - max_edge) ** 2, 0.0)
         near_j = pd2 >= reach[pj]
         near_i = pd2 >= reach[pi]
-        own = np.flatnonzero(star.max_edge >= h)
+        own = np.flatnonzero(max_edge >= h)
         centre = np.concatenate([pi[near_j], pj[near_i], own])
         inner = np.concatenate([pj[near_j], pi[near_i], own])
         del pi, pj
         du2 = np.concatenate([pd2[near_j], pd2[near_i], np.zeros(len(own))])
         del pd2, near_i, near_j
-        parts = [slice(lo, lo + _CHUNK) for lo in range(0, len(centre), _CHUNK)]
-        # numpy releases the GIL in its loops: the chunks run on both cores.
-        with ThreadPoolExecutor(WORKERS) as pool:
-            for extra in pool.map(star.crossings, [centre[p] for p in parts],
-                                  [inner[p] for p in parts], [du2[p] for p in parts],
-                                  repeat(h), repeat(ca), repeat(cb)):
-                sums += extra
+        chunked_sums(partial(_crossing_sums, a, matched, centre, inner, du2, h, ca, cb),
+                     len(centre), sums)
         local += _local(sums)
     local /= len(radii)
     value = float(np.mean(local ** MINKOWSKI) ** (1.0 / MINKOWSKI))
     return Direction(value, local)
 
 
-_CHUNK = 1 << 18  # (centre, vertex) records per step: bounds the edge records' memory
-WORKERS = 2       # the machine's cores
-
-
-class _Star:
-    """Each vertex's outgoing edges: the far ends' points in one (N, PADDED, 3) table
-    (padded with the vertex itself, whose edge of length 0 never leaves a ball), so that
-    testing every edge of a (centre, vertex) record is one dense gather; vertices of higher
-    degree (poles, fans) go through the CSR adjacency."""
-
-    PADDED = 8
-
-    def __init__(self, surface: Surface, matched: np.ndarray) -> None:
-        self.points = surface.points
-        self.matched = matched
-        self.indptr, self.neighbours = surface.adjacency
-        self.degree = np.diff(self.indptr)
-        self.max_edge = _max_edge(surface)
-        n, width = len(self.points), self.PADDED
-        column = np.arange(len(self.neighbours)) - np.repeat(self.indptr[:-1], self.degree)
-        fits = column < width
-        self.table = np.repeat(np.arange(n), width).reshape(n, width)
-        self.table[np.repeat(np.arange(n), self.degree)[fits], column[fits]] = \
-            self.neighbours[fits]
-        self.far = self.points[self.table]
-
-    def _outgoing(self, centre: np.ndarray, u: np.ndarray,
-                  h2: float) -> tuple[np.ndarray, np.ndarray]:
-        """(record, far end w) of every edge (u, w) whose far end is outside the centre's
-        ball. The distance is computed as the pair lists compute it, so that "w is outside"
-        agrees with w not being listed as inside."""
-        small = self.degree[u] <= self.PADDED
-        rows = np.flatnonzero(small)
-        rel = self.far[u[rows]] - self.points[centre[rows]][:, None, :]
-        at, col = np.nonzero(np.einsum("ijk,ijk->ij", rel, rel) >= h2)
-        del rel
-        rec, w = [rows[at]], [self.table[u[rows[at]], col]]
-        big = np.flatnonzero(~small)
-        if len(big):
-            reps = self.degree[u[big]]
-            row = np.repeat(big, reps)
-            slot = np.repeat(self.indptr[u[big]] - (np.cumsum(reps) - reps), reps) \
-                + np.arange(int(reps.sum()))
-            far = self.neighbours[slot]
-            rel = self.points[far] - self.points[centre[row]]
-            out = np.einsum("ij,ij->i", rel, rel) >= h2
-            rec.append(row[out])
-            w.append(far[out])
-        return np.concatenate(rec), np.concatenate(w)
-
-    def crossings(self, centre: np.ndarray, u: np.ndarray, du2: np.ndarray, h: float,
-                  ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
-        """The sums (as _local reads them) over the sphere-crossing points of the edges
-        (u, w) leaving each centre's ball (u inside, w outside, and going outwards: u =
-        centre or (w - u) . (u - centre) > 0), with curvature and matched point
-        interpolated along the edge."""
-        n = len(self.points)
-        sums = np.zeros((n, 8))
-        if not len(u):
-            return sums
-        points, matched = self.points, self.matched
-        rec, w = self._outgoing(centre, u, h * h)
-        c, uu = centre[rec], u[rec]
-        pu = points[uu]
-        step = points[w] - pu
-        b = np.einsum("ij,ij->i", step, pu - points[c])
-        a = np.einsum("ij,ij->i", step, step)
-        keep = ((uu == c) | (b > 0.0)) & (a > 0.0)
-        if not keep.any():
-            return sums
-        c, uu, w, b, a = c[keep], uu[keep], w[keep], b[keep], a[keep]
-        d2u = du2[rec[keep]]
-        h2 = h * h
-        t = np.clip((-b + np.sqrt(np.maximum(b * b - a * (d2u - h2), 0.0))) / a, 0.0, 1.0)
-        c1 = (1.0 - t) * ca[uu] + t * ca[w]
-        c2 = (1.0 - t) * cb[uu] + t * cb[w]
-        # On the sphere d = h, so w1 = exp(-2); the matched point moves along the matched
-        # edge.
-        m = matched[uu] + t[:, None] * (matched[w] - matched[uu]) - matched[c]
-        w1 = np.exp(-2.0)
-        w2 = np.exp(-2.0 * np.einsum("ij,ij->i", m, m) / h2)
-        terms = (None, c1, c1 * c1)
-        for col, term in enumerate(terms):
-            sums[:, col] += w1 * (np.bincount(c, minlength=n) if term is None
-                                  else np.bincount(c, term, minlength=n))
-        for col, term in enumerate((w2, w2 * c2, w2 * c2 * c2, w2 * c1, w2 * c1 * c2), 3):
-            sums[:, col] += np.bincount(c, term, minlength=n)
-        return sums
+def _crossing_sums(a: Surface, matched: np.ndarray, centre: np.ndarray, u: np.ndarray,
+                   du2: np.ndarray, h: float, ca: np.ndarray, cb: np.ndarray,
+                   part: slice) -> tuple[np.ndarray, np.ndarray]:
+    """The sums (as _local reads them) over the sphere-crossing points of the edges (u, w)
+    leaving each centre's ball (u inside, w outside, and going outwards: u = centre or
+    (w - u) . (u - centre) > 0), with curvature and matched point interpolated along the
+    edge; for the (centre, u) records ``part``. Returns (centres, their sums)."""
+    centre, u, du2 = centre[part], u[part], du2[part]
+    points, star, h2 = a.points, a.star, h * h
+    which, row = star.rows(u)
+    slot = np.flatnonzero(star.edge[row] >= 0)
+    w = star.other[row].ravel()[slot]
+    rec = which[slot // STAR_WIDTH]
+    c = centre[rec]
+    pw, pc = gather(points, w), gather(points, c)
+    # The far end's distance, computed as the pair lists compute it, so that "w is
+    # outside" agrees with w not being listed as inside.
+    rel = pw - pc
+    out = np.flatnonzero(np.einsum("ij,ij->i", rel, rel) >= h2)
+    rec, w, c, pw, pc = rec[out], w[out], c[out], pw[out], pc[out]
+    uu = u[rec]
+    pu = gather(points, uu)
+    step = np.subtract(pw, pu, out=pw)
+    b = np.einsum("ij,ij->i", step, np.subtract(pu, pc, out=pc))
+    a2 = np.einsum("ij,ij->i", step, step)
+    keep = np.flatnonzero(((uu == c) | (b > 0.0)) & (a2 > 0.0))
+    c, uu, w, b, a2 = c[keep], uu[keep], w[keep], b[keep], a2[keep]
+    d2u = du2[rec[keep]]
+    t = np.clip((-b + np.sqrt(np.maximum(b * b - a2 * (d2u - h2), 0.0))) / a2, 0.0, 1.0)
+    c1 = (1.0 - t) * ca[uu] + t * ca[w]
+    c2 = (1.0 - t) * cb[uu] + t * cb[w]
+    # On the sphere d = h, so w1 = exp(-2); the matched point moves along the matched
+    # edge.
+    mu = gather(matched, uu)
+    m = mu + t[:, None] * (gather(matched, w) - mu) - gather(matched, c)
+    w1 = np.full(len(c), np.exp(-2.0))
+    w2 = np.exp(-2.0 * np.einsum("ij,ij->i", m, m) / h2)
+    return sums_by(c, [w1, w1 * c1, w1 * c1 * c1, w2, w2 * c2, w2 * c2 * c2, w2 * c1,
+                       w2 * c1 * c2])
 
 
 def _local(s: np.ndarray) -> np.ndarray:
