@@ -82,16 +82,21 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
     max_edge = _max_edge(a)
     # One pair list at the largest radius; the smaller scales are subsets of it.
     i, j, d2 = pairs(a.points, a.components, max(hoods))
-    dm = matched[i] - matched[j]
+    dm = gather(matched, i)
+    dm -= gather(matched, j)
     dm2 = np.einsum("ij,ij->i", dm, dm)
     del dm
     local = np.zeros(n)
     for h, ca, cb in zip(hoods, curv_a, curv_b, strict=True):
         h2 = h * h
-        inside = d2 < h2
-        pi, pj, pd2 = i[inside], j[inside], d2[inside]
-        w1 = pair_matrix(pi, pj, np.exp(-2.0 * pd2 / h2), n)
-        w2 = pair_matrix(pi, pj, np.exp(-2.0 * dm2[inside] / h2), n)
+        if h == max(hoods):
+            pi, pj, pd2, pdm2 = i, j, d2, dm2
+        else:
+            inside = np.flatnonzero(d2 < h2)
+            pi, pj, pd2, pdm2 = i[inside], j[inside], d2[inside], dm2[inside]
+        w1 = pair_matrix(pi, pj, np.exp(-2.0 / h2 * pd2), n)
+        w2 = pair_matrix(pi, pj, np.exp(-2.0 / h2 * pdm2), n)
+        del pdm2
         # Columns: w1, w1 C_A, w1 C_A², w2, w2 C_B, w2 C_B², w2 C_A, w2 C_A C_B.
         sums = np.hstack([symmetric_sums(w1, np.stack([np.ones(n), ca, ca * ca], 1)),
                           symmetric_sums(w2, np.stack([np.ones(n), cb, cb * cb, ca,

@@ -131,16 +131,20 @@ def pairs(points: np.ndarray, labels: np.ndarray, radius: float,
     found = tree.query_pairs(radius, output_type="ndarray")
     # Sorted by the first index so that weighted sums over the pairs are sparse CSR
     # products (one pass per scale for all statistics) rather than a bincount per term.
-    found = found[np.argsort(found[:, 0])]
-    i = found[:, 0].astype(np.int64)
-    j = found[:, 1].astype(np.int64)
-    del found
-    keep = labels[i] == labels[j]
-    if not keep.all():
+    order = np.argsort(found[:, 0])
+    i, j = found[order, 0], found[order, 1]
+    del found, order
+    if labels.min() != labels.max():
+        keep = np.flatnonzero(labels[i] == labels[j])
         i, j = i[keep], j[keep]
-    d = points[i] - points[j]
+    d = gather(points, i)
+    d -= gather(points, j)
     d2 = np.einsum("ij,ij->i", d, d)
+    del d
     inside = d2 < radius * radius
+    if inside.all():
+        return i, j, d2
+    inside = np.flatnonzero(inside)
     return i[inside], j[inside], d2[inside]
 
 
