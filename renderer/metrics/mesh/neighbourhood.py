@@ -195,4 +195,4 @@ def gather(rows: np.ndarray, index: np.ndarray) -> np.ndarray:
     """rows[index] for a C-contiguous (N, K) array, through a view of each row as one
     record: numpy's fast 1-D path, about twice as fast as its row-wise fancy indexing."""
     record = np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))
-    return rows.view(record).ravel()[index].view(rows.dtype).reshape(len(index), -1)
+    return rows.view(record).ravel()[index].view(rows.dtype).reshape(len(index), rows.shape[1])
