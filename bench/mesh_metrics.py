@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import resource
 import statistics
 import sys
@@ -44,12 +45,17 @@ METRICS = ("rmse", "hausdorff", "msdm2", "sdcd", "texture_msssim", "fqm", "cm1",
 GIB = 1 << 30
 
 
+def _cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _child(fn: Callable[[], dict], conn) -> None:  # noqa: ANN001 - a Connection
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     extra = fn() or {}
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, _cpu() - c0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    conn.send({"seconds": seconds, "rss": rss, **extra})
+    conn.send({"seconds": seconds, "cpu": cpu, "rss": rss, **extra})
     conn.close()
 
 
@@ -119,20 +125,21 @@ def msdm2_steps(ref: Surface, dist: Surface, full: bool) -> Callable[[], dict]:
 
 
 def sdcd_floor(ref: Surface, dist: Surface) -> Callable[[], dict]:
-    """The matrix products of SDCD's blocks alone (distances, masks, moments)."""
+    """SDCD's neighbourhood sums alone (the grid blocks' distances, masks and moment
+    products on both cores), and how many (row, candidate) entries they compute."""
     def run() -> dict:
         from renderer.metrics.mesh.neighbourhood import blocks
-        from renderer.metrics.mesh.sdcd import EPSILON, MULTIPLES
+        from renderer.metrics.mesh.sdcd import EPSILON, MULTIPLES, ball_moments
 
         d = fresh(dist)
         hoods = [ref.maxdim * EPSILON * m for m in MULTIPLES]
-        moments = np.ones((len(d.points), 3))
-        pairs_seen = 0
-        for block in blocks(d.points, d.components, max(hoods), float(d.face_areas.sum())):
-            pairs_seen += block.d2.size
-            for h in hoods:
-                (block.d2 < h * h).astype(np.float64) @ moments[block.cols]
-        return {"pairs": pairs_seen}
+        area = float(d.face_areas.sum())
+        t = time.perf_counter()
+        ball_moments(d.points, d.components, area, hoods, [np.zeros(len(d.points))] * 3)
+        seconds = time.perf_counter() - t
+        entries = sum(len(b.rows) * (b.width(max(hoods)) + sum(b.width(h) for h in hoods))
+                      for b in blocks(d.points, d.components, max(hoods), area))
+        return {"pairs": entries, "sums": seconds}
     return run
 
 
@@ -186,7 +193,8 @@ def main() -> None:
     if "simplified" in wanted:
         cases["simplified 50%"] = jpeg(simplify(model, 0.5)[0], 30)[0]
     print(f"reference: {len(ref.points)} points, {len(ref.faces)} faces, texture "
-          f"{args.texture}²; {args.repeats} repeats, medians")
+          f"{args.texture}²; {args.repeats} repeats, medians; load average "
+          f"{os.getloadavg()[0]:.2f} at start")
     for label, distorted in cases.items():
         dist = surface_from_model(distorted)
         print(f"\n== {label}: {len(dist.points)} points, {len(dist.faces)} faces")
@@ -204,19 +212,21 @@ def main() -> None:
             runs.setdefault("sdcd floor", []).append(in_child(sdcd_floor(ref, dist)))
         nc = median(runs["peer Normal Cycles"])
         qf = median(runs["peer Quadric Fitting"])
-        print(f"{'step':<36} {'s':>8} {'/ peer NC':>10} {'peak RSS':>10}  value")
+        print(f"{'step':<36} {'s':>8} {'cpu s':>8} {'/ peer NC':>10} {'peak RSS':>10}  value")
         for name in (*METRICS, *(["all (shared work)"] if args.all else [])):
             s = median(runs[name])
+            cpu = median(runs[name], "cpu")
             rss = max(r["rss"] for r in runs[name]) / GIB
             value = runs[name][0].get("value")
             shown = "" if value is None else f"{value:.6g}"
-            print(f"{name:<36} {s:8.2f} {s / nc:9.2f}x {rss:8.2f} GiB  {shown}")
+            print(f"{name:<36} {s:8.2f} {cpu:8.2f} {s / nc:9.2f}x {rss:8.2f} GiB  {shown}")
         for method, seconds in (("Normal Cycles", nc), ("Quadric Fitting", qf)):
             parts = runs[f"peer {method}"]
             curv = statistics.median(r["parts"]["curvature"] for r in parts)
             haus = statistics.median(r["parts"]["hausdorff"] for r in parts)
             rss = max(r["rss"] for r in parts) / GIB
-            print(f"{'pymeshlab ' + method:<36} {seconds:8.2f} {'':>10} {rss:8.2f} GiB  "
+            cpu = median(parts, "cpu")
+            print(f"{'pymeshlab ' + method:<36} {seconds:8.2f} {cpu:8.2f} {'':>10} {rss:8.2f} GiB  "
                   f"(curvature x2 {curv:.2f} s + Hausdorff x2 {haus:.2f} s)")
         print("msdm2 steps (median s):")
         for step in runs["msdm2 steps"][0]["steps"]:
@@ -241,13 +251,17 @@ def main() -> None:
                      + steps["k-d tree ball pairs alone (both meshes)"])
             print(f"  msdm2 target missed: slowest step {worst} ({steps[worst]:.2f} s); "
                   f"floor (closest points + ball pairs, the C++ parts): {floor:.2f} s")
+        floor_s = median(floor_runs, "sums")
+        entries = floor_runs[0]["pairs"] / 1e9
         if sdcd_s >= 60:
-            print(f"  sdcd target missed: floor (its block matrix products alone, "
-                  f"{floor_runs[0]['pairs'] / 1e9:.2f}e9 pair entries): "
-                  f"{median(floor_runs):.2f} s")
+            print(f"  sdcd target missed: floor (its neighbourhood sums alone, "
+                  f"{entries:.2f}e9 entries): {floor_s:.2f} s")
         else:
-            print(f"  sdcd block products alone: {median(floor_runs):.2f} s over "
-                  f"{floor_runs[0]['pairs'] / 1e9:.2f}e9 candidate pair entries")
+            print(f"  sdcd neighbourhood sums alone: {floor_s:.2f} s over {entries:.2f}e9 "
+                  f"(row, candidate) entries")
+
+    print(f"\nload average at the end: {os.getloadavg()[0]:.2f} (1 min), "
+          f"{os.getloadavg()[1]:.2f} (5 min)")
 
 
 if __name__ == "__main__":

@@ -80,6 +80,7 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
     n = len(a.points)
     hoods = [NEIGHBOURHOOD * r for r in radii]
     max_edge = _max_edge(a)
+    far = gather(a.points, a.star.other.ravel()).reshape(len(a.star.other), -1)
     # One pair list at the largest radius; the smaller scales are subsets of it.
     i, j, d2 = pairs(a.points, a.components, max(hoods))
     dm = gather(matched, i)
@@ -113,7 +114,8 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
         del pi, pj
         du2 = np.concatenate([pd2[near_j], pd2[near_i], np.zeros(len(own))])
         del pd2, near_i, near_j
-        chunked_sums(partial(_crossing_sums, a, matched, centre, inner, du2, h, ca, cb),
+        chunked_sums(partial(_crossing_sums, a, far, matched, centre, inner, du2, h, ca,
+                             cb),
                      len(centre), sums)
         local += _local(sums)
     local /= len(radii)
@@ -121,26 +123,30 @@ def msdm2_direction(a: Surface, b: Surface, maxdim: float,
     return Direction(value, local)
 
 
-def _crossing_sums(a: Surface, matched: np.ndarray, centre: np.ndarray, u: np.ndarray,
-                   du2: np.ndarray, h: float, ca: np.ndarray, cb: np.ndarray,
-                   part: slice) -> tuple[np.ndarray, np.ndarray]:
+def _crossing_sums(a: Surface, far: np.ndarray, matched: np.ndarray, centre: np.ndarray,
+                   u: np.ndarray, du2: np.ndarray, h: float, ca: np.ndarray,
+                   cb: np.ndarray, part: slice) -> tuple[np.ndarray, np.ndarray]:
     """The sums (as _local reads them) over the sphere-crossing points of the edges (u, w)
     leaving each centre's ball (u inside, w outside, and going outwards: u = centre or
     (w - u) . (u - centre) > 0), with curvature and matched point interpolated along the
-    edge; for the (centre, u) records ``part``. Returns (centres, their sums)."""
+    edge; for the (centre, u) records ``part``. ``far``: the points of ``a.star.other``,
+    one row of STAR_WIDTH x 3 per star row. Returns (centres, their sums)."""
     centre, u, du2 = centre[part], u[part], du2[part]
     points, star, h2 = a.points, a.star, h * h
     which, row = star.rows(u)
-    slot = np.flatnonzero(star.edge[row] >= 0)
-    w = star.other[row].ravel()[slot]
-    rec = which[slot // STAR_WIDTH]
+    pc = gather(points, centre[which])
+    # All edges of a record at once: its star row's far ends (a free slot holds u itself,
+    # inside the ball, so it never counts). The distance is computed as the pair lists
+    # compute it, so that "w is outside" agrees with w not being listed as inside.
+    rel = gather(far, row).reshape(-1, STAR_WIDTH, 3) - pc[:, None, :]
+    dw2 = np.einsum("ij,ij->i", rel.reshape(-1, 3), rel.reshape(-1, 3))
+    out = np.flatnonzero(dw2 >= h2)
+    at = out // STAR_WIDTH
+    w = star.other.ravel()[row[at] * STAR_WIDTH + out % STAR_WIDTH]
+    pw = gather(points, w)
+    pc = pc[at]
+    rec = which[at]
     c = centre[rec]
-    pw, pc = gather(points, w), gather(points, c)
-    # The far end's distance, computed as the pair lists compute it, so that "w is
-    # outside" agrees with w not being listed as inside.
-    rel = pw - pc
-    out = np.flatnonzero(np.einsum("ij,ij->i", rel, rel) >= h2)
-    rec, w, c, pw, pc = rec[out], w[out], c[out], pw[out], pc[out]
     uu = u[rec]
     pu = gather(points, uu)
     step = np.subtract(pw, pu, out=pw)
