@@ -190,6 +190,99 @@ def test_sdcd_matches_a_direct_float64_implementation(pair):
     assert got["value"] == pytest.approx(1 - np.sqrt(np.mean(delta**2)), abs=1e-6)
 
 
+def _direct_curvature(surface: Surface, r: float) -> np.ndarray:
+    """MSDM2's mean curvature written out per vertex: the normal-cycle tensor over every
+    edge with an end within r (length clipped at the sphere), then (|k1| + |k2|) / 2."""
+    points = surface.points
+    edges, beta = surface.edges
+    p0, p1 = points[edges[:, 0]], points[edges[:, 1]]
+    vec = p1 - p0
+    length = np.linalg.norm(vec, axis=1)
+    unit = vec / length[:, None]
+    out = np.zeros(len(points))
+    for v in range(len(points)):
+        d0 = np.linalg.norm(p0 - points[v], axis=1)
+        d1 = np.linalg.norm(p1 - points[v], axis=1)
+        tensor = np.zeros((3, 3))
+        for e in np.flatnonzero((d0 < r) | (d1 < r)):
+            if d0[e] < r and d1[e] < r:
+                part = length[e]
+            else:
+                inner, step = (p0[e], vec[e]) if d0[e] < r else (p1[e], -vec[e])
+                rel = inner - points[v]
+                a, b, c = step @ step, step @ rel, rel @ rel - r * r
+                part = length[e] * (-b + np.sqrt(b * b - a * c)) / a
+            tensor += beta[e] * part * np.outer(unit[e], unit[e])
+        magnitude = np.sort(np.abs(np.linalg.eigvalsh(tensor / (np.pi * r * r))))
+        out[v] = 0.5 * (magnitude[1] + magnitude[2])
+    return out
+
+
+def _direct_msdm2_direction(a: Surface, b: Surface, maxdim: float, scales) -> np.ndarray:
+    """MSDM2's local values written out per vertex from Lavoue 2011 with MEPP2's sphere
+    clipping: the vertices within h plus, for every edge (u, w) leaving the ball outwards
+    from an inside u, its point on the sphere (curvature and matched point interpolated)."""
+    from renderer.metrics.mesh.correspondence import vertex_projection
+
+    proj = vertex_projection(a, b)
+    matched, points = proj.point, a.points
+    edges, _ = a.edges
+    directed = np.concatenate([edges, edges[:, ::-1]])
+    local = np.zeros(len(points))
+    for s in scales:
+        r = maxdim * s
+        ca = _direct_curvature(a, r) * maxdim
+        cb = proj.interpolate(b, _direct_curvature(b, r) * maxdim)
+        h = 5 * r
+        for v in range(len(points)):
+            d = np.linalg.norm(points - points[v], axis=1)
+            inside = d < h
+            c1, c2, m = list(ca[inside]), list(cb[inside]), list(matched[inside])
+            w1 = list(np.exp(-2 * d[inside] ** 2 / h**2))
+            u, w = directed[:, 0], directed[:, 1]
+            leaving = inside[u] & ~inside[w]
+            leaving &= (u == v) | (np.einsum("ij,ij->i", points[w] - points[u],
+                                             points[u] - points[v]) > 0)
+            for uu, ww in directed[leaving]:
+                step, rel = points[ww] - points[uu], points[uu] - points[v]
+                qa, qb, qc = step @ step, step @ rel, rel @ rel - h * h
+                t = min(1.0, (-qb + np.sqrt(qb * qb - qa * qc)) / qa)
+                c1.append((1 - t) * ca[uu] + t * ca[ww])
+                c2.append((1 - t) * cb[uu] + t * cb[ww])
+                m.append(matched[uu] + t * (matched[ww] - matched[uu]))
+                w1.append(np.exp(-2.0))
+            c1, c2, w1 = np.array(c1), np.array(c2), np.array(w1)
+            w2 = np.exp(-2 * ((np.array(m) - matched[v]) ** 2).sum(1) / h**2)
+            mu_a, mu_b = (w1 @ c1) / w1.sum(), (w2 @ c2) / w2.sum()
+            sd_a = np.sqrt(max(w1 @ (c1 - mu_a) ** 2 / w1.sum(), 0.0))
+            sd_b = np.sqrt(max(w2 @ (c2 - mu_b) ** 2 / w2.sum(), 0.0))
+            cov = w2 @ ((c1 - mu_a) * (c2 - mu_b)) / w1.sum()
+            lum = abs(mu_a - mu_b) / (max(mu_a, mu_b) + 1)
+            con = abs(sd_a - sd_b) / (max(sd_a, sd_b) + 1)
+            struct = abs(sd_a * sd_b - cov) / (sd_a * sd_b + 1)
+            local[v] += (lum + con + 0.5 * struct) / 2.5 / len(scales)
+    return local
+
+
+def test_msdm2_matches_a_direct_per_vertex_implementation(pair):
+    """The pair lists, CSR sums, star table and chunked sphere crossings against the
+    definition evaluated vertex by vertex (float64, no neighbourhood structures), at scales
+    large enough for balls of many vertices and edges (the default scales are below this
+    test mesh's edge length)."""
+    from renderer.metrics.mesh.curvature import mean_curvatures
+    from renderer.metrics.mesh.msdm2 import msdm2_direction
+
+    ref, dist = (surface_from_model(m) for m in pair)
+    maxdim, scales = 2.0, (0.03, 0.05)
+    for r in (maxdim * s for s in scales):
+        np.testing.assert_allclose(mean_curvatures(dist, [r])[0], _direct_curvature(dist, r),
+                                   rtol=1e-9, atol=1e-12)
+    got = msdm2_direction(dist, ref, maxdim, scales)
+    expected = _direct_msdm2_direction(dist, ref, maxdim, scales)
+    np.testing.assert_allclose(got.local, expected, rtol=1e-9, atol=1e-12)
+    assert got.value == pytest.approx(np.mean(expected ** 3) ** (1 / 3), rel=1e-9)
+
+
 def test_texture_msssim_equals_score_clips_on_the_same_images(pair, tmp_path):
     from PIL import Image
 
