@@ -15,9 +15,11 @@ curvature of scale h is MSDM2's at radius h / 25 (2 eps = 25 x 0.002 maxdim, and
 seed's scales are exactly 25 times MSDM2's curvature radii and 5 times its neighbourhoods).
 1 = identical (eq. 3 and eq. 4's similarity convention).
 
-The neighbourhood sums run over blocks of the grid (neighbourhood.py): per block, the
-indicator matrices of the three balls times (1, d, d²), i.e. three float64 matrix products;
-the d are centred on their mean first so that the one-pass variance loses nothing.
+The neighbourhood sums run over blocks of the grid (neighbourhood.py, ``ball_moments``):
+per block, one matrix of squared distances and the indicator matrices of the three balls
+times (1, d, d²), i.e. three float64 matrix products, each smaller ball over the prefix of
+nearest candidate cells it needs, the blocks shared by two worker threads; the d are
+centred on their mean first so that the one-pass variance loses nothing.
 """
 
 from __future__ import annotations
