@@ -52,13 +52,16 @@ OURS = r"""
 import json, resource, sys, time
 sys.path.insert(0, {repo!r})
 from renderer.metrics import score_clips
+import renderer
+assert renderer.__file__.startswith({repo!r}), renderer.__file__  # not the installed copy
 t0 = time.perf_counter()
 r = score_clips({ref!r}, {dist!r}, metrics={metrics!r}, progress=False)
 dt = time.perf_counter() - t0
 me = resource.getrusage(resource.RUSAGE_SELF)
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # decoders of a scorer that pipes
 print(json.dumps({{"seconds": dt, "frames": r["results"][0]["frames"],
-    "self_kb": me.ru_maxrss, "cpu": me.ru_utime + me.ru_stime,
-    "skipped": r["results"][0]["skipped"], "luma": r["luma"],
+    "self_kb": me.ru_maxrss, "cpu": me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime,
+    "skipped": r["results"][0].get("skipped", {{}}), "luma": r.get("luma"),
     "means": {{k: v["mean"] for k, v in r["results"][0]["metrics"].items()}}}}))
 """
 
@@ -267,10 +270,29 @@ def make_render_pair(work: Path, frames: int, name: str) -> dict[str, Path]:
     return {"ref": ref, name: dist}
 
 
-def run_case(kind: str, ref: Path, dist: Path) -> dict:
-    if kind in ("all", "psnr"):
-        metrics = ["psnr", "msssim", "dct"] if kind == "all" else ["psnr"]
-        code = OURS.format(repo=str(REPO), ref=str(ref), dist=str(dist), metrics=metrics)
+def baseline_tree(work: Path, commit: str) -> Path:
+    """The project as it was at ``commit`` (``git archive``, extracted once into ``work``):
+    the scorer to A/B against, run from its own source tree."""
+    full = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify", f"{commit}^{{commit}}"],
+                          check=True, capture_output=True, text=True).stdout.strip()
+    tree = work / f"baseline-{full[:10]}"
+    if not (tree / "renderer").is_dir():
+        tmp = work / f".baseline-{full[:10]}.partial"
+        subprocess.run(["rm", "-rf", str(tmp)], check=True)
+        tmp.mkdir()
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", full], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive, check=True)
+        tmp.rename(tree)
+    return tree
+
+
+def run_case(kind: str, ref: Path, dist: Path, baseline: Path | None = None) -> dict:
+    if kind in ("all", "psnr", "baseline"):
+        metrics = ["psnr"] if kind == "psnr" else ["psnr", "msssim", "dct"]
+        repo = baseline if kind == "baseline" else REPO
+        assert repo is not None
+        code = OURS.format(repo=str(repo), ref=str(ref), dist=str(dist), metrics=metrics)
     elif kind == "decode":
         code = DECODE.format(repo=str(REPO), ref=str(ref), dist=str(dist))
     else:
@@ -285,7 +307,8 @@ def run_case(kind: str, ref: Path, dist: Path) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-NAMES = {"all": "ours: psnr+msssim+dct", "psnr": "ours: psnr",
+CASES = ("all", "psnr", "ffmpeg", "ffmpeg_psnr", "decode")
+NAMES = {"all": "ours: psnr+msssim+dct", "psnr": "ours: psnr", "baseline": "baseline: all three",
          "ffmpeg": "ffmpeg psnr+ssim filters", "ffmpeg_psnr": "ffmpeg psnr filter",
          "decode": "ours: decoding alone", "vmaf": "libvmaf float_ms_ssim"}
 
@@ -302,7 +325,16 @@ def main() -> None:
     ap.add_argument("--vmaf-pairs", default="noise",
                     help="pairs on which to run the slow (~1-5 frames/s) libvmaf peer, once "
                          "('' for none)")
+    ap.add_argument("--baseline-commit", metavar="COMMIT",
+                    help="also time the scorer of COMMIT (all three metrics, its own source "
+                         "tree, interleaved with ours) and print ours against it: e.g. "
+                         "817c02a, the scorer before issue 12")
+    ap.add_argument("--cases", default=",".join(CASES),
+                    help="cases timed per pair (all and ffmpeg are always run: the ratios' "
+                         "reference)")
     args = ap.parse_args()
+    baseline = baseline_tree(args.workdir, args.baseline_commit) if args.baseline_commit \
+        else None
     args.workdir.mkdir(parents=True, exist_ok=True)
     pairs = args.pairs.split(",")
     clips = {}
@@ -317,13 +349,17 @@ def main() -> None:
     summary = {}
     for pair in pairs:
         ref, dist = clips[pair, n]["ref"], clips[pair, n][pair]
-        times: dict[str, list[float]] = {k: [] for k in ("all", "psnr", "ffmpeg",
-                                                         "ffmpeg_psnr", "decode")}
+        kinds = dict.fromkeys(["all", "ffmpeg", *args.cases.split(",")])
+        if unknown := set(kinds) - set(CASES):
+            ap.error(f"--cases: unknown {', '.join(sorted(unknown))}")
+        if baseline is not None:
+            kinds["baseline"] = None
+        times: dict[str, list[float]] = {k: [] for k in kinds}
         cpu: dict[str, list[float]] = {k: [] for k in times}
         last: dict[str, dict] = {}
         for _ in range(args.repeats):
             for kind in times:
-                r = run_case(kind, ref, dist)
+                r = run_case(kind, ref, dist, baseline)
                 print(f"  {pair} {kind}: {r['seconds']:.2f} s, cpu {r['cpu']:.1f} s",
                       file=sys.stderr, flush=True)
                 times[kind].append(r["seconds"])
@@ -334,7 +370,7 @@ def main() -> None:
             times["vmaf"], cpu["vmaf"] = [r["seconds"]], [r["cpu"]]
         fps = {k: n / statistics.median(v) for k, v in times.items()}
         fpc = {k: n / statistics.median(v) for k, v in cpu.items()}
-        short = run_case("all", clips[pair, args.short]["ref"], clips[pair, args.short][pair])
+        nan = float("nan")
         print(f"\n## pair '{pair}' ({dist.name} vs {ref.name}); "
               f"scores: {json.dumps(last['all']['means'])}")
         print(f"luma: {last['all']['luma']}")
@@ -347,19 +383,35 @@ def main() -> None:
         for k, v in fps.items():
             runs = " ".join(f"{t:.2f}" for t in times[k])
             print(f"{NAMES[k]:30} {v:9.1f} {v / fps['ffmpeg']:12.2f}x "
-                  f"{v / fps['ffmpeg_psnr']:7.2f}x {fpc[k]:13.1f} "
-                  f"{fpc[k] / fpc['ffmpeg']:16.2f}x {fpc[k] / fpc['ffmpeg_psnr']:11.2f}x  {runs}")
+                  f"{v / fps.get('ffmpeg_psnr', nan):7.2f}x {fpc[k]:13.1f} "
+                  f"{fpc[k] / fpc['ffmpeg']:16.2f}x {fpc[k] / fpc.get('ffmpeg_psnr', nan):11.2f}x"
+                  f"  {runs}")
+        summary[pair] = {"all": fps["all"] / fps["ffmpeg"], "all_cpu": fpc["all"] / fpc["ffmpeg"],
+                         "skipped": skipped}
+        if baseline is not None:
+            # per run, ours against the baseline run next to it: the machine's noise hits
+            # both alike; then the median of those ratios and the ratio of the medians
+            wall = [b / a for a, b in zip(times["all"], times["baseline"], strict=True)]
+            cpus = [b / a for a, b in zip(cpu["all"], cpu["baseline"], strict=True)]
+            summary[pair]["baseline"] = (
+                f"ours vs baseline {args.baseline_commit} (all three metrics, >1 = ours "
+                f"faster): wall {fps['all'] / fps['baseline']:.2f}x (per-run "
+                f"{' '.join(f'{x:.2f}' for x in wall)}, median {statistics.median(wall):.2f}), "
+                f"CPU {fpc['all'] / fpc['baseline']:.2f}x (per-run "
+                f"{' '.join(f'{x:.2f}' for x in cpus)}, median {statistics.median(cpus):.2f})")
+            print(summary[pair]["baseline"])
+        if not set(CASES) <= set(times):
+            print(f"load average now {os.getloadavg()[0]:.2f}")
+            continue
+        short = run_case("all", clips[pair, args.short]["ref"], clips[pair, args.short][pair])
         mb = 1024.0
         print(f"peak RSS, ours all metrics (decoders in process): {args.short} frames "
               f"{short['self_kb'] / mb:.0f} MB, {n} frames {last['all']['self_kb'] / mb:.0f} MB;"
               f" ffmpeg psnr+ssim {last['ffmpeg']['self_kb'] / mb:.0f} MB")
-        summary[pair] = {"all": fps["all"] / fps["ffmpeg"],
-                         "psnr": fps["psnr"] / fps["ffmpeg_psnr"],
-                         "all_cpu": fpc["all"] / fpc["ffmpeg"],
-                         "psnr_cpu": fpc["psnr"] / fpc["ffmpeg_psnr"],
-                         "decode": fps["decode"] / fps["ffmpeg"],
-                         "rss": (short["self_kb"] / mb, last["all"]["self_kb"] / mb),
-                         "skipped": skipped}
+        summary[pair].update({"psnr": fps["psnr"] / fps["ffmpeg_psnr"],
+                              "psnr_cpu": fpc["psnr"] / fpc["ffmpeg_psnr"],
+                              "decode": fps["decode"] / fps["ffmpeg"],
+                              "rss": (short["self_kb"] / mb, last["all"]["self_kb"] / mb)})
         if args.floor_frames:
             f = floor(ref, dist, args.floor_frames)
             summary[pair]["floor"] = report_floor(f, fps, cpu, n, args.floor_frames)
@@ -367,11 +419,14 @@ def main() -> None:
     print("\ntargets: render all >= 1.0x ffmpeg psnr+ssim, psnr >= 1.0x ffmpeg psnr; noise all "
           ">= 0.43x; peak RSS < 500 MB, flat in length")
     for pair, s in summary.items():
-        print(f"  {pair}: all {s['all']:.2f}x (cpu {s['all_cpu']:.2f}x), psnr {s['psnr']:.2f}x "
-              f"(cpu {s['psnr_cpu']:.2f}x), decoding alone (as run) {s['decode']:.2f}x; "
-              f"RSS {s['rss'][0]:.0f} / {s['rss'][1]:.0f} MB")
-        if "floor" in s:
-            print(f"    {s['floor']}")
+        line = f"  {pair}: all {s['all']:.2f}x (cpu {s['all_cpu']:.2f}x)"
+        if "psnr" in s:
+            line += (f", psnr {s['psnr']:.2f}x (cpu {s['psnr_cpu']:.2f}x), decoding alone (as "
+                     f"run) {s['decode']:.2f}x; RSS {s['rss'][0]:.0f} / {s['rss'][1]:.0f} MB")
+        print(line)
+        for key in ("baseline", "floor"):
+            if key in s:
+                print(f"    {s[key]}")
 
 
 def report_floor(f: dict, fps: dict, cpu: dict, n: int, pairs: int) -> str:
