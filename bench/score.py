@@ -1,6 +1,7 @@
 """Benchmark score_clips against ffmpeg's own metric filters on 1920x1080 H.264 pairs.
 
     python bench/score.py [--frames 450] [--repeats 3] [--workdir DIR] [--pairs ...]
+                          [--baseline-commit COMMIT] [--cases all,ffmpeg,...]
 
 Makes (once, cached in --workdir) a reference clip from ffmpeg's testsrc2 pattern, encoded
 with libx264 CRF 18, and two distorted versions: "noise" (temporal noise sigma 12, CRF 23,
@@ -16,7 +17,11 @@ alike, it times (wall clock, median over --repeats):
   the targets);
 * ours, decoding alone: both clips decoded in lock-step exactly as score_clips decodes
   them (same threads), nothing scored: the frames/s no metric can beat;
-* ffmpeg: libvmaf's float_ms_ssim (--vmaf-pairs, one repeat).
+* ffmpeg: libvmaf's float_ms_ssim (--vmaf-pairs, one repeat);
+* with --baseline-commit C: the scorer of commit C, all three metrics, run from its own
+  source tree (``git archive``; its CPU includes any decoder processes it starts), on
+  --baseline-pairs; printed as ours against it, per run and of the medians (e.g. 817c02a,
+  the scorer before issue 12: the "noise" pair must not regress).
 
 It prints the fraction of each metric's work skipped because the input was identical
 (PSNR rows, MS-SSIM filtered positions over all scales, Video-DCT blocks).
@@ -329,6 +334,8 @@ def main() -> None:
                     help="also time the scorer of COMMIT (all three metrics, its own source "
                          "tree, interleaved with ours) and print ours against it: e.g. "
                          "817c02a, the scorer before issue 12")
+    ap.add_argument("--baseline-pairs", default="noise,render",
+                    help="pairs on which --baseline-commit's scorer is timed")
     ap.add_argument("--cases", default=",".join(CASES),
                     help="cases timed per pair (all and ffmpeg are always run: the ratios' "
                          "reference)")
@@ -352,7 +359,7 @@ def main() -> None:
         kinds = dict.fromkeys(["all", "ffmpeg", *args.cases.split(",")])
         if unknown := set(kinds) - set(CASES):
             ap.error(f"--cases: unknown {', '.join(sorted(unknown))}")
-        if baseline is not None:
+        if baseline is not None and pair in args.baseline_pairs.split(","):
             kinds["baseline"] = None
         times: dict[str, list[float]] = {k: [] for k in kinds}
         cpu: dict[str, list[float]] = {k: [] for k in times}
@@ -388,7 +395,7 @@ def main() -> None:
                   f"  {runs}")
         summary[pair] = {"all": fps["all"] / fps["ffmpeg"], "all_cpu": fpc["all"] / fpc["ffmpeg"],
                          "skipped": skipped}
-        if baseline is not None:
+        if "baseline" in times:
             # per run, ours against the baseline run next to it: the machine's noise hits
             # both alike; then the median of those ratios and the ratio of the medians
             wall = [b / a for a, b in zip(times["all"], times["baseline"], strict=True)]
