@@ -13,6 +13,7 @@ from _msssim_reference import msssim_definition, textured
 from scipy.ndimage import gaussian_filter
 
 from renderer.io.decode import rgb_to_luma
+from renderer.metrics.video import msssim as msssim_module
 from renderer.metrics.video.changes import find_changes
 from renderer.metrics.video.dct import video_dct_many
 from renderer.metrics.video.msssim import _STRIP, _TILE, msssim, msssim_counted
@@ -75,6 +76,21 @@ def test_msssim_skipping_is_the_full_computation_bit_for_bit(name, a, b) -> None
     assert msssim(fa, fb) == msssim(fa, fb, skip=False)
     if name.endswith("identical"):
         assert got == 1.0 and msssim_counted(a, b)[1] == 0
+
+
+def test_msssim_merged_strips_filter_each_position_as_alone(monkeypatch) -> None:
+    """Consecutive strips with the same tiles and centres are filtered together (one halo
+    fewer): every position's arithmetic is that of its strip filtered alone, so only the
+    order of the float64 sums may differ."""
+    a = textured(3 * _STRIP + 40, 300, seed=31)
+    rng = np.random.default_rng(32)
+    b = np.clip(a + rng.normal(0, 6, a.shape), 0, 255).astype(np.uint8)
+    merged, computed, _ = msssim_counted(a, b)
+    monkeypatch.setattr(msssim_module, "_MERGED", _STRIP)
+    alone, computed_alone, _ = msssim_counted(a, b)
+    assert computed == computed_alone
+    assert abs(merged - alone) <= 1e-14
+    assert msssim(a, b, skip=False) == alone
 
 
 @pytest.mark.parametrize("name,a,b", PAIRS, ids=[p[0] for p in PAIRS])

@@ -47,6 +47,7 @@ K1, K2, L = 0.01, 0.03, 255.0
 # Input types OpenCV's arithmetic takes as they are (8-bit frames are exact in float32 too).
 _OPENCV_INPUTS = {np.dtype(np.uint8), np.dtype(np.float32), np.dtype(np.float64)}
 _STRIP = 128  # output rows per strip: half the strips and halo rows of 64 (~15 % less CPU)
+_MERGED = 2 * _STRIP  # output rows at most in strips filtered together (see _scale_terms)
 _TILE = 64  # output columns per tile: skipping's unit, a multiple of the SIMD width
 _U_NEAR = 16.0  # a strip's u centre closer than this to the pair's mean is not applied
 _V_STEP = 8.0  # v centres are multiples of this: tiles with small changes share the centre 0
@@ -230,6 +231,7 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
     # output rows whose window sees a changed row
     seen = np.concatenate(([0], np.cumsum(rows_changed, dtype=np.int64)))
     needed_rows = seen[k:k + ho] - seen[:ho] > 0
+    plan: list[tuple[int, int, float, list[tuple[int, int, float]], object]] = []
     for s0 in range(0, ho, _STRIP):
         n_strip = min(_STRIP, ho - s0)
         hit = np.flatnonzero(needed_rows[s0:s0 + n_strip])
@@ -240,8 +242,7 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
         if not skip:
             parts += [(p0, p1, False) for p0, p1 in ((s0, a0), (a1, s0 + n_strip)) if p1 > p0]
         for r0, r1, data in parts:
-            n = r1 - r0
-            m = n + k - 1
+            m = r1 - r0 + k - 1
             if data:
                 counts = cv2.reduce(changed[r0:r0 + m], 0, cv2.REDUCE_SUM,
                                     dtype=cv2.CV_32F)[0] / 255.0
@@ -251,46 +252,60 @@ def _scale_terms(u: np.ndarray, v: np.ndarray, g: np.ndarray, c1: float, c2: flo
                 spans = _runs(tiles, centres_v, wo)
                 if not skip:  # tiles that see no change have v = 0: centred on 0, exact
                     spans += _runs(~tiles, np.zeros_like(centres_v), wo)
+                # (+ 0.0: a centre of -0.0 is 0.0)
+                key: object = (off_u, tiles.tobytes(), (centres_v + 0.0).tobytes())
             else:
-                off_u, spans = 0.0, [(0, wo, 0.0)]
-            for a, b, off_v in spans:
-                width = b - a + k - 1
-                uc, vc, sq, f_u, f_v, f_nu, f_nv, ratio = _work(8, m, width, dtype)
-                if off_u:
-                    cv2.subtract(u[r0:r0 + m, a:a + width], off_u, dst=uc)
-                else:  # near the pair's mean already: one pass fewer
-                    uc = u[r0:r0 + m, a:a + width]
-                if off_v:
-                    cv2.subtract(v[r0:r0 + m, a:a + width], off_v, dst=vc)
-                else:  # the usual case: nothing to centre, one pass fewer
-                    vc = v[r0:r0 + m, a:a + width]
-                cv2.sepFilter2D(uc, -1, g, g, dst=f_u)
-                cv2.sepFilter2D(vc, -1, g, g, dst=f_v)
-                cv2.multiply(uc, uc, dst=sq, scale=-1.0)
-                cv2.sepFilter2D(sq, -1, g, g, dst=f_nu)
-                cv2.multiply(vc, vc, dst=sq, scale=-1.0)
-                cv2.sepFilter2D(sq, -1, g, g, dst=f_nv)
-                mu, mv, neg_var_u, neg_var_v = (x[r:r + n] for x in (f_u, f_v, f_nu, f_nv))
-                num, den = ratio[:n], sq[:n]
-                cv2.accumulateSquare(mu, neg_var_u)
-                cv2.accumulateSquare(mv, neg_var_v)
-                # cs itself, not its excess -2 sigma_v^2 / den over 1: rounding cs to float32
-                # absorbs sigma_v^2's own float32 error where the window is flat (flat Y 16
-                # against flat 235: 2e-9 from the definition, the excess 1.4e-8)
-                cv2.addWeighted(neg_var_u, -1.0, neg_var_v, 1.0, two_c2, dst=num)
-                cv2.addWeighted(neg_var_u, -1.0, neg_var_v, -1.0, two_c2, dst=den)
-                cv2.divide(num, den, dst=num)
-                if last:
-                    # luminance from the true means mu_u + c_u and mu_v + c_v
-                    # (numpy, not cv2.add: OpenCV would read a 1x1 map as a scalar)
-                    mu_t, mv_t = mu + dtype(off_u + offset), mv + dtype(off_v)
-                    mu_sq, mv_sq = cv2.multiply(mu_t, mu_t), cv2.multiply(mv_t, mv_t)
-                    lum = cv2.divide(cv2.addWeighted(mu_sq, 1.0, mv_sq, -1.0, 2.0 * c1),
-                                     cv2.addWeighted(mu_sq, 1.0, mv_sq, 1.0, 2.0 * c1))
-                    cv2.multiply(num, lum, dst=num)
-                # the excess over 1: near 0 where little changed, so its rounding is tiny too
-                total += cv2.sumElems(num[:, r:r + b - a])[0] - n * (b - a)
-                filtered += n * (b - a)
+                off_u, spans, key = 0.0, [(0, wo, 0.0)], None
+            last_part = plan[-1] if plan else None
+            if (key is not None and last_part is not None and last_part[4] == key
+                    and last_part[1] == r0 and r1 - last_part[0] <= _MERGED):
+                # the strip before ends here and has the same tiles and centres: filtered
+                # with it, one halo fewer (each position's arithmetic is the same; the
+                # plan comes from the data, so it is the same with skipping or without)
+                plan[-1] = (last_part[0], r1, off_u, last_part[3], key)
+            else:
+                plan.append((r0, r1, off_u, spans, key))
+    for r0, r1, off_u, spans, _ in plan:
+        n = r1 - r0
+        m = n + k - 1
+        for a, b, off_v in spans:
+            width = b - a + k - 1
+            uc, vc, sq, f_u, f_v, f_nu, f_nv, ratio = _work(8, m, width, dtype)
+            if off_u:
+                cv2.subtract(u[r0:r0 + m, a:a + width], off_u, dst=uc)
+            else:  # near the pair's mean already: one pass fewer
+                uc = u[r0:r0 + m, a:a + width]
+            if off_v:
+                cv2.subtract(v[r0:r0 + m, a:a + width], off_v, dst=vc)
+            else:  # the usual case: nothing to centre, one pass fewer
+                vc = v[r0:r0 + m, a:a + width]
+            cv2.sepFilter2D(uc, -1, g, g, dst=f_u)
+            cv2.sepFilter2D(vc, -1, g, g, dst=f_v)
+            cv2.multiply(uc, uc, dst=sq, scale=-1.0)
+            cv2.sepFilter2D(sq, -1, g, g, dst=f_nu)
+            cv2.multiply(vc, vc, dst=sq, scale=-1.0)
+            cv2.sepFilter2D(sq, -1, g, g, dst=f_nv)
+            mu, mv, neg_var_u, neg_var_v = (x[r:r + n] for x in (f_u, f_v, f_nu, f_nv))
+            num, den = ratio[:n], sq[:n]
+            cv2.accumulateSquare(mu, neg_var_u)
+            cv2.accumulateSquare(mv, neg_var_v)
+            # cs itself, not its excess -2 sigma_v^2 / den over 1: rounding cs to float32
+            # absorbs sigma_v^2's own float32 error where the window is flat (flat Y 16
+            # against flat 235: 2e-9 from the definition, the excess 1.4e-8)
+            cv2.addWeighted(neg_var_u, -1.0, neg_var_v, 1.0, two_c2, dst=num)
+            cv2.addWeighted(neg_var_u, -1.0, neg_var_v, -1.0, two_c2, dst=den)
+            cv2.divide(num, den, dst=num)
+            if last:
+                # luminance from the true means mu_u + c_u and mu_v + c_v
+                # (numpy, not cv2.add: OpenCV would read a 1x1 map as a scalar)
+                mu_t, mv_t = mu + dtype(off_u + offset), mv + dtype(off_v)
+                mu_sq, mv_sq = cv2.multiply(mu_t, mu_t), cv2.multiply(mv_t, mv_t)
+                lum = cv2.divide(cv2.addWeighted(mu_sq, 1.0, mv_sq, -1.0, 2.0 * c1),
+                                 cv2.addWeighted(mu_sq, 1.0, mv_sq, 1.0, 2.0 * c1))
+                cv2.multiply(num, lum, dst=num)
+            # the excess over 1: near 0 where little changed, so its rounding is tiny too
+            total += cv2.sumElems(num[:, r:r + b - a])[0] - n * (b - a)
+            filtered += n * (b - a)
     # every position not computed is exactly 1
     return total + ho * wo, ho * wo, filtered
 
