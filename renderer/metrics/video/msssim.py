@@ -22,8 +22,9 @@ with beta = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333). The clamp at 0 is ours: ms
 return a complex number for a negative mean (anti-correlated images); 0 is the natural floor.
 
 Implementation: the separable Gaussian is OpenCV's ``sepFilter2D`` (SIMD, float32), run on
-strips of 128 output rows and cropped to the 'valid' region: the border OpenCV pads
-is exactly the part cropped away. The formulas are evaluated on u = x + y and v = x - y
+strips of 128 output rows (consecutive strips with the same tiles and centres filtered
+together) and cropped to the 'valid' region: the border OpenCV pads is exactly the part
+cropped away. The formulas are evaluated on u = x + y and v = x - y
 (exact algebraic rewrite, see ``_scale_terms``), which needs four filtered maps instead of
 five. Only windows that see a changed sample are filtered; every other position is 1
 exactly, and skipping is bit for bit the full computation (``skip=False``). u and v are
