@@ -34,7 +34,8 @@ Each case runs in its own subprocess; its peak RSS is its ru_maxrss (the Python 
 which decodes in process). Peak RSS is measured for a --short (150) and a --frames (450)
 pair: memory must not grow with clip length.
 Targets (issue 12): "render" all metrics >= 1.0x ffmpeg psnr+ssim and PSNR >= 1.0x ffmpeg
-psnr; "noise" all metrics no lower than before (0.43x); peak RSS < 500 MB and flat.
+psnr; "noise" all metrics no slower than the scorer before issue 12 (--baseline-commit
+817c02a; 0.43x ffmpeg when the target was set); peak RSS < 500 MB and flat.
 """
 
 from __future__ import annotations
@@ -424,7 +425,8 @@ def main() -> None:
             summary[pair]["floor"] = report_floor(f, fps, cpu, n, args.floor_frames)
         print(f"load average now {os.getloadavg()[0]:.2f}")
     print("\ntargets: render all >= 1.0x ffmpeg psnr+ssim, psnr >= 1.0x ffmpeg psnr; noise all "
-          ">= 0.43x; peak RSS < 500 MB, flat in length")
+          ">= 1.0x the scorer before issue 12 (--baseline-commit 817c02a; 0.43x ffmpeg then); "
+          "peak RSS < 500 MB, flat in length")
     for pair, s in summary.items():
         line = f"  {pair}: all {s['all']:.2f}x (cpu {s['all_cpu']:.2f}x)"
         if "psnr" in s:
