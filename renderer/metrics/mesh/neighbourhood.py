@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from renderer.core.parallel import cpu_count
+
 # Points per query block a cell should hold: enough for matrix products to pay, few enough
 # that the candidate region stays close to the ball.
 _BLOCK_POINTS = 48
@@ -167,15 +169,15 @@ def symmetric_sums(matrix, x: np.ndarray) -> np.ndarray:  # noqa: ANN001 - a csr
 # every temporary stays a few MB, which glibc's allocator recycles; fresh large arrays
 # would each pay a page fault per 4 kB.
 CHUNK = 1 << 15
-WORKERS = 2   # the machine's cores; numpy releases the GIL in its loops
 
 
 def chunked_sums(work: Callable[[slice], tuple[np.ndarray, np.ndarray]], total: int,
                  out: np.ndarray) -> np.ndarray:
     """Add ``work(part)`` = (points, rows) for parts of range(total), CHUNK at a time on
-    WORKERS threads, into ``out[points]`` (points distinct within a part)."""
+    ``cpu_count()`` threads (numpy releases the GIL in its loops), into ``out[points]``
+    (points distinct within a part)."""
     parts = [slice(lo, lo + CHUNK) for lo in range(0, total, CHUNK)]
-    with ThreadPoolExecutor(WORKERS) as pool:
+    with ThreadPoolExecutor(cpu_count()) as pool:
         for where, rows in pool.map(work, parts):
             out[where] += rows
     return out

@@ -29,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from renderer.core.parallel import cpu_count
 from renderer.metrics.mesh.correspondence import vertex_projection
 from renderer.metrics.mesh.curvature import mean_curvatures
 from renderer.metrics.mesh.msdm2 import SCALES
@@ -68,20 +69,19 @@ def sdcd(reference: Surface, distorted: Surface, a: float = DEFAULT_A,
     return {"value": float(1.0 - np.sqrt(np.mean(delta * delta))), "local": delta}
 
 
-WORKERS = 2   # the machine's cores: blocks are shared out, each worker with one BLAS thread
-
-
 def ball_moments(points: np.ndarray, labels: np.ndarray, area: float,
                  radii: list[float], fields: list[np.ndarray]) -> np.ndarray:
     """(K, N, 3): for each radius h_k and point v, the count, sum and sum of squares of
     fields[k] over the points of v's label within h_k of v (v included)."""
+    # The blocks are shared out among the cores, each worker with one BLAS thread.
+    workers = cpu_count()
     n = len(points)
     moments = np.concatenate([np.stack([np.ones(n), d, d * d], axis=1) for d in fields], 1)
     sums = np.zeros((len(radii), n, 3))
 
     def work(part: int) -> None:
         scratch, mask_scratch = np.empty(0), np.empty(0)
-        for block in blocks(points, labels, max(radii), area, part=(part, WORKERS)):
+        for block in blocks(points, labels, max(radii), area, part=(part, workers)):
             full = block.width(max(radii))
             if len(block.rows) * full > len(scratch):
                 scratch = np.empty(len(block.rows) * full)
@@ -98,7 +98,7 @@ def ball_moments(points: np.ndarray, labels: np.ndarray, area: float,
                 sums[k, block.rows] = mask @ local[:width, 3 * k:3 * k + 3]
 
     with threadpool_limits(limits=1, user_api="blas"), \
-            ThreadPoolExecutor(WORKERS) as pool:
-        for done in [pool.submit(work, part) for part in range(WORKERS)]:
+            ThreadPoolExecutor(workers) as pool:
+        for done in [pool.submit(work, part) for part in range(workers)]:
             done.result()
     return sums

@@ -106,19 +106,6 @@ class Surface:
         return connected_components(graph, directed=False)[1].astype(np.int64)
 
     @cached_property
-    def adjacency(self) -> tuple[np.ndarray, np.ndarray]:
-        """CSR (indptr, neighbours) of the undirected edge graph."""
-        n = len(self.points)
-        f = self.faces
-        a = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
-        b = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
-        key = np.unique(a * n + b)
-        rows, cols = key // n, key % n
-        indptr = np.zeros(n + 1, np.int64)
-        np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
-        return indptr, cols
-
-    @cached_property
     def star(self) -> Star:
         """Each point's incident edges (of ``edges``) as rows of a fixed width."""
         edges, _ = self.edges

@@ -307,13 +307,16 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
             Progress(n, label, enabled=progress) as bar:
         pending: deque[Future[list[dict[str, float]]]] = deque()
 
+        def record(scores: list[dict[str, float]]) -> None:
+            for k, vals in enumerate(scores):
+                per_frame[k].append(vals)
+            bar.update()
+
         def collect(keep: int) -> None:
             """Take finished work in order until at most ``keep`` frames are in flight
             (bounded work in flight keeps memory flat whatever the clip length)."""
             while pending and (len(pending) > keep or pending[0].done()):
-                for k, vals in enumerate(pending.popleft().result()):
-                    per_frame[k].append(vals)
-                bar.update()
+                record(pending.popleft().result())
 
         # PSNR alone costs a fraction of a millisecond per frame, less than handing the frame
         # to a worker thread and its result back: it runs here, between the decoders' frames
@@ -322,10 +325,7 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
             for frames in _lockstep([ref_path, *dist_paths], all_infos, kind, encode_as, n,
                                     stop):
                 if inline:  # IPP is off in this thread too (_opencv_settings)
-                    for k, vals in enumerate(_frame_scores(frames[0], frames[1:], metrics,
-                                                           channel)):
-                        per_frame[k].append(vals)
-                    bar.update()
+                    record(_frame_scores(frames[0], frames[1:], metrics, channel))
                     continue
                 pending.append(pool.submit(_frame_scores, frames[0], frames[1:], metrics,
                                            channel))
