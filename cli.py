@@ -119,10 +119,9 @@ def main_render(argv: Sequence[str] | None = None) -> int:
         parser.error("give a MODEL file or --demo (not both)")
 
     def body() -> int:
-        import json
-
+        from renderer.core.output import Outputs, json_text, write_stdout
         from renderer.load import inspect_model
-        from renderer.render.turntable import render_turntables
+        from renderer.render.turntable import render_inputs, render_output, render_turntables
 
         if args.demo:
             from renderer.render.turntable import demo_model_path
@@ -133,12 +132,13 @@ def main_render(argv: Sequence[str] | None = None) -> int:
         if args.inspect:
             report = inspect_model(model_path, texture=args.texture,
                                    allow_missing_textures=args.allow_missing_textures)
-            print(json.dumps(report, indent=2) if args.json else _format_inspect(report))
+            write_stdout(json_text(report, indent=2) if args.json
+                         else _format_inspect(report) + "\n")
             return 0
         modes = ("shaded", "albedo") if args.mode == "both" else (args.mode,)
         options = _parsed(_render_params(), args)
-        if args.output:
-            _check_render_output(args.output, options.get("codec", "h264"), len(modes) > 1)
+        Outputs([render_output(model_path, modes, args.output, options.get("codec", "h264"))],
+                inputs=render_inputs(model_path, args.texture, args.camera_from, args.scene))
         sidecars = render_turntables(
             model_path, modes, args.output, args.scene, camera_from=args.camera_from,
             texture=args.texture, allow_missing_textures=args.allow_missing_textures,
@@ -151,32 +151,19 @@ def main_render(argv: Sequence[str] | None = None) -> int:
                     print(f"{info['clip']}: {info['frames']} frames "
                           f"{info['width']}x{info['height']} {info['mode']}", file=sys.stderr)
         if args.json:
-            print(json.dumps(sidecars, indent=2))
+            write_stdout(json_text(sidecars, indent=2))
         return 0
 
     raise SystemExit(_run(parser.prog, body))
 
 
-def _check_render_output(output: str, codec: str, several_modes: bool) -> None:
-    """-o names a clip, or a folder (ending in '/', or existing) to put the clips in."""
-    from pathlib import Path
-
-    from renderer.core.atomic import check_output
-
-    path = Path(output)
-    if output.endswith(("/", "\\")) or path.is_dir():
-        check_output(output, option="-o", folder=True)
-    elif several_modes:  # clip_<mode> beside the name given: only its folder matters
-        check_output(path.parent, option="-o", folder=True)
-    else:
-        check_output(output, option="-o", folder=codec == "png")
-
-
 def _format_inspect(report: dict) -> str:
     import json
 
+    from renderer.core.output import safe
+
     lines = []
-    for key, value in report.items():
+    for key, value in safe(report).items():
         if isinstance(value, list) and value and isinstance(value[0], dict):
             lines.append(f"{key}:")
             lines.extend(f"  - {json.dumps(item)}" for item in value)
@@ -203,7 +190,8 @@ def main_score(argv: Sequence[str] | None = None) -> int:
                              "of the per-channel values (default: y)")
     parser.add_argument("--json", metavar="FILE|-", help="write all results as JSON ('-': "
                                                          "stdout, replacing the table)")
-    parser.add_argument("--csv", metavar="FILE", help="write one row per frame per clip")
+    parser.add_argument("--csv", metavar="FILE|-", help="write one row per frame per clip "
+                                                       "('-': stdout, replacing the table)")
     parser.add_argument("--truncate", action="store_true",
                         help="score the common prefix of clips of different lengths")
     parser.add_argument("--quiet", action="store_true",
@@ -211,18 +199,11 @@ def main_score(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        import csv
-        import io
-        import json
-
-        from renderer.core.atomic import check_output, write_text_atomic
         from renderer.metrics import score_clips
+        from renderer.metrics.tables import clip_csv, clip_table
 
         # Before scoring, which can take minutes: a bad output path fails now, by name.
-        if args.json and args.json != "-":
-            check_output(args.json, option="--json")
-        if args.csv:
-            check_output(args.csv, option="--csv")
+        outputs = _score_outputs(args, [args.reference, *args.distorted])
         metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
         result = score_clips(args.reference, args.distorted, metrics=metrics,
                              channel=args.channel, truncate=args.truncate,
@@ -230,48 +211,28 @@ def main_score(argv: Sequence[str] | None = None) -> int:
                              warn=None if args.quiet else
                              (lambda msg: print(f"{parser.prog}: warning: {msg}",
                                                 file=sys.stderr)))
-        names = result["metrics"]
-        if args.json == "-":
-            json.dump(result, sys.stdout, indent=1)
-            sys.stdout.write("\n")
-        elif args.json:
-            write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
-        if args.csv:
-            buf = io.StringIO()
-            writer = csv.writer(buf, lineterminator="\n")
-            writer.writerow(["distorted", "frame", *names])
-            for res in result["results"]:
-                columns = [res["metrics"][m]["per_frame"] for m in names]
-                for i, row in enumerate(zip(*columns, strict=True)):
-                    writer.writerow([res["distorted"], i, *(f"{v:.6f}" for v in row)])
-            write_text_atomic(args.csv, buf.getvalue())
-        if not args.quiet and args.json != "-":
-            print(_score_table(result))
+        _write_scores(outputs, result, clip_csv, clip_table, args.quiet)
         return 0
 
     raise SystemExit(_run(parser.prog, body))
 
 
-def _score_table(result: dict) -> str:
-    from renderer.metrics.registry import METRICS
+def _score_outputs(args: argparse.Namespace, inputs: Sequence[object]):
+    """score-clips' and score-meshes' --json and --csv, checked against their inputs."""
+    from renderer.core.output import Output, Outputs
 
-    names = result["metrics"]
-    rows = [["distorted", "frames", *(f"{METRICS[m].heading} mean (min..max)" for m in names)]]
-    for res in result["results"]:
-        cells = [res["distorted"], str(res["frames"])]
-        for m in names:
-            s = res["metrics"][m]
-            f = METRICS[m].format
-            cells.append(f"{f(s['mean'])} ({f(s['min'])}..{f(s['max'])})")
-        rows.append(cells)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = [f"reference: {result['reference']} (channel {result['channel']})"]
-    if result.get("luma"):
-        lines.append(f"luma: {result['luma']}")
-    for r in rows:
-        lines.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w)
-                               for i, (c, w) in enumerate(zip(r, widths, strict=True))))
-    return "\n".join(lines)
+    return Outputs([Output("--json", args.json, stdout=True),
+                    Output("--csv", args.csv, stdout=True)], inputs=inputs)
+
+
+def _write_scores(outputs, result: dict, csv_rows, table, quiet: bool) -> None:
+    from renderer.core.output import table_text
+
+    outputs.json("--json", result)
+    outputs.csv("--csv", *csv_rows(result))
+    if not quiet:
+        title, rows = table(result)
+        outputs.table(table_text(rows, title))
 
 
 def main_score_meshes(argv: Sequence[str] | None = None) -> int:
@@ -292,7 +253,8 @@ def main_score_meshes(argv: Sequence[str] | None = None) -> int:
                              f"apply; the texture metrics need textured models)")
     parser.add_argument("--json", metavar="FILE|-", help="write all results as JSON ('-': "
                                                          "stdout, replacing the table)")
-    parser.add_argument("--csv", metavar="FILE", help="write one row per distorted model")
+    parser.add_argument("--csv", metavar="FILE|-", help="write one row per distorted model "
+                                                       "('-': stdout, replacing the table)")
     parser.add_argument("--local", action="store_true",
                         help="add per-vertex msdm2 and sdcd values to the JSON (one per vertex "
                              "of the distorted file, in its order)")
@@ -310,41 +272,18 @@ def main_score_meshes(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        import csv
-        import io
-        import json
-
-        from renderer.core.atomic import write_text_atomic
+        from renderer.load import input_files
         from renderer.metrics import score_meshes
+        from renderer.metrics.tables import mesh_csv, mesh_table
 
+        # Before scoring, which can take minutes: a bad output path fails now, by name.
+        outputs = _score_outputs(args, [f for model in (args.reference, *args.distorted)
+                                        for f in input_files(model)])
         metrics = None if args.metrics is None else args.metrics.split(",")
         params = {name: getattr(args, name) for name in seen}
         result = score_meshes(args.reference, args.distorted, metrics=metrics,
                               local=args.local, params=params)
-        names = result["metrics"]
-        if args.json == "-":
-            json.dump(result, sys.stdout, indent=1)
-            sys.stdout.write("\n")
-        elif args.json:
-            write_text_atomic(args.json, json.dumps(result, indent=1) + "\n")
-        if args.csv:
-            buf = io.StringIO()
-            writer = csv.writer(buf, lineterminator="\n")
-            writer.writerow(["distorted", *names])
-            for res in result["results"]:
-                writer.writerow([res["distorted"],
-                                 *(repr(res["metrics"][m]["value"]) for m in names)])
-            write_text_atomic(args.csv, buf.getvalue())
-        if not args.quiet and args.json != "-":
-            rows = [["distorted", *(METRICS[m].heading for m in names)]]
-            for res in result["results"]:
-                rows.append([res["distorted"], *(METRICS[m].format(res["metrics"][m]["value"])
-                                                 for m in names)])
-            widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-            print(f"reference: {result['reference']}")
-            for r in rows:
-                print("  ".join(c.ljust(w) if i == 0 else c.rjust(w)
-                                for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+        _write_scores(outputs, result, mesh_csv, mesh_table, args.quiet)
         return 0
 
     raise SystemExit(_run(parser.prog, body))
@@ -383,20 +322,19 @@ def main_distort(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        import json
-
+        from renderer.core.output import Output, Outputs, json_text, write_stdout
         from renderer.core.params import ParamError
         from renderer.distortions import distort, preset_lines
         from renderer.distortions.registry import OPERATIONS
+        from renderer.load import input_files
 
         if args.list_presets:
-            print("\n".join(preset_lines()))
+            write_stdout("\n".join(preset_lines()) + "\n")
             return 0
         if not args.model or not args.output:
             raise UsageError("give a MODEL and -o OUTDIR (or --list-presets)")
-        from renderer.core.atomic import check_output
-
-        check_output(args.output, option="-o", folder=True)
+        Outputs([Output("-o", args.output, folder=True, replaces=True)],
+                inputs=input_files(args.model, args.texture))
         parameters = {}
         for operation in OPERATIONS:
             for param in (operation.strength, *(s.param for s in operation.settings)):
@@ -412,7 +350,7 @@ def main_distort(argv: Sequence[str] | None = None) -> int:
         for warning in record["warnings"]:
             print(f"{parser.prog}: warning: {warning}", file=sys.stderr)
         if args.json:
-            print(json.dumps(record, indent=2))
+            write_stdout(json_text(record, indent=2))
         else:
             out = record["output"]
             ops = ", ".join(op["op"] for op in record["operations"]) or "none (copy)"
@@ -448,10 +386,11 @@ def main_study(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from renderer.core.atomic import check_output
+        from renderer.core.output import Output, Outputs
         from renderer.study import format_summary, run_study
 
-        check_output(args.output, option="-o", folder=True)
+        # run_study checks every job's outputs against the manifest and the files it names.
+        Outputs([Output("-o", args.output, folder=True)])
         workers = None
         if args.workers is not None:
             try:
@@ -518,13 +457,17 @@ def main_experiment(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from renderer.core.atomic import check_output
-        from renderer.experiment import export, serve
+        from pathlib import Path
 
-        if args.db:
-            check_output(args.db, option="--db")
+        from renderer.core.output import Output, Outputs
+        from renderer.experiment import export, serve
+        from renderer.experiment.export import EXPORTS
+
+        exports = tuple(Path(args.export) / name for name in EXPORTS) if args.export else ()
+        Outputs([Output("--db", args.db),
+                 Output("--export", args.export, folder=True, files=exports)],
+                inputs=[args.experiment, *([args.db] if args.export and args.db else [])])
         if args.export:
-            check_output(args.export, option="--export", folder=True)
             for path in export(args.experiment, args.db, args.export):
                 print(path)
             return 0
@@ -582,9 +525,10 @@ def main_analyze(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from renderer.analysis import analyze
-        from renderer.core.atomic import check_output
+        from renderer.core.output import Output, Outputs
 
-        check_output(args.output, option="-o", folder=True)
+        Outputs([Output("-o", args.output, folder=True, replaces=True)],
+                inputs=[p for p in (args.rankings, args.objective, args.judgments) if p])
         def integer(flag: str, text: str) -> int:
             try:
                 return int(text)

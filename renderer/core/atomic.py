@@ -34,6 +34,9 @@ from pathlib import Path
 
 from renderer.core.errors import RendererError
 
+# A write that ran out of room: a full disk, a quota, the file-size limit (RLIMIT_FSIZE,
+# where SIGXFSZ is ignored, as Python does).
+FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 # Longest file name most filesystems take (NAME_MAX), in bytes.
 _NAME_MAX = 255
 _TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>[0-9]+)"
@@ -277,6 +280,8 @@ def atomic_path(final: Path | str, *, is_dir: bool = False) -> Iterator[Path]:
     try:
         tmp, fd = _create(parent, final, is_dir)
     except OSError as exc:
+        if exc.errno in FULL_ERRNOS:
+            raise RendererError(f"{final}: {os.strerror(exc.errno)}") from None
         raise RendererError(f"{final}: cannot write output ({exc.strerror})") from None
     try:
         try:
@@ -301,6 +306,10 @@ def atomic_path(final: Path | str, *, is_dir: bool = False) -> Iterator[Path]:
         if exc.errno in (errno.EISDIR, errno.ENOTDIR, errno.ENOTEMPTY, errno.EEXIST):
             # The final path changed kind while the output was being written.
             raise RendererError(f"{final}: cannot replace it ({exc.strerror})") from None
+        if exc.errno in FULL_ERRNOS:
+            # Whatever wrote inside the block (ours, Pillow, matplotlib, shutil), the user
+            # learns which output did not fit; the temporary is gone already.
+            raise RendererError(f"{final}: {os.strerror(exc.errno)}") from None
         raise
     finally:
         _OWN.discard(tmp)

@@ -11,7 +11,6 @@ table in ``renderer.distortions.registry`` (docs/distortions.md).
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 from renderer.core.atomic import atomic_path, check_writable_dir
 from renderer.core.errors import RendererError, UsageError
 from renderer.core.hashing import file_sha256
+from renderer.core.output import json_text
 from renderer.core.params import ParamError
 from renderer.distortions import presets as _presets
 from renderer.distortions.presets import preset_lines, presets
@@ -121,16 +121,18 @@ def _memory_hash(model: Model) -> str:
     return digest.hexdigest()
 
 
-def _check_out_dir(out_dir: Path, source: Path | None) -> None:
-    """OUTDIR is replaced as a whole, so refuse folders that are not our own output."""
+def _check_out_dir(out_dir: Path, inputs: Sequence[Path]) -> None:
+    """OUTDIR is replaced as a whole, so refuse folders that are not our own output, and
+    folders that hold a file the model pulls in."""
+    from renderer.core.output import refuse_inputs
+
     if out_dir.exists():
         if not out_dir.is_dir():
             raise RendererError(f"{out_dir}: output exists and is not a folder")
         if any(out_dir.iterdir()) and not (out_dir / RECORD).is_file():
             raise UsageError(f"{out_dir}: folder exists and is not a distort-mesh output "
                              f"(no {RECORD}); refusing to replace it")
-        if source is not None and Path(source).resolve().is_relative_to(out_dir.resolve()):
-            raise UsageError(f"{out_dir}: output folder contains the input model {source}")
+    refuse_inputs(f"output folder {out_dir}", [out_dir], inputs)
     parent = out_dir.parent if str(out_dir.parent) else Path(".")
     if parent.exists() and not parent.is_dir():
         raise RendererError(f"{out_dir}: cannot create output folder ({parent} is a file)")
@@ -191,9 +193,11 @@ def distort(
     """
     ops, chosen, preset_names = check_parameters(parameters, preset)
 
+    from renderer.load import input_files
+
     out_dir = Path(out_dir)
-    source_hint = None if isinstance(model_or_path, Model) else Path(model_or_path)
-    _check_out_dir(out_dir, source_hint)
+    _check_out_dir(out_dir, [] if isinstance(model_or_path, Model)
+                   else input_files(model_or_path, texture))
     model = _load(model_or_path, texture, allow_missing_textures)
     source = Path(model.source)
     if not model.meshes or model.face_count == 0:
@@ -203,7 +207,7 @@ def distort(
         raise RendererError(
             f"{source}: --{texture_ops[0]} needs a textured model, but it has no textures")
     if isinstance(model_or_path, Model) and Path(source).exists():
-        _check_out_dir(out_dir, source)
+        _check_out_dir(out_dir, input_files(source))
 
     record: dict[str, Any] = {
         "tool": "distort-mesh",
@@ -247,6 +251,6 @@ def distort(
                             "corresponds_to_input": identity is record_input_model,
                             "textures": _texture_sizes(model, names)}
         record["warnings"] = warnings
-        (tmp / RECORD).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+        (tmp / RECORD).write_text(json_text(record, indent=2), encoding="utf-8")
         os.chmod(tmp, 0o755)
     return record

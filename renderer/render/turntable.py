@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from renderer import __version__
-from renderer.core.atomic import write_text_atomic
 from renderer.core.errors import RendererError, UsageError
 from renderer.core.hashing import file_sha256
+from renderer.core.output import Output, write_json
 from renderer.core.progress import Progress
 from renderer.model import Model
 from renderer.model.geometry import (
@@ -196,12 +196,15 @@ def sidecar_path(clip: Path) -> Path:
     return clip.with_suffix(".json") if clip.suffix else clip.with_name(clip.name + ".json")
 
 
-def default_output(model: Model, mode: str, out: str | Path | None, codec: str,
+def default_output(source: str | Path, mode: str, out: str | Path | None, codec: str,
                    several_modes: bool) -> Path:
+    """The clip of ``mode`` for the model file ``source``: ``out`` itself, ``out`` with the
+    mode added (several modes), ``<stem>_<mode>.<suffix>`` inside a folder ``out`` (or in
+    the current folder without ``out``)."""
     from renderer.io.encode import clip_suffix
 
     suffix = clip_suffix(codec)
-    stem = f"{model.source.stem}_{mode}"
+    stem = f"{Path(source).stem}_{mode}"
     if out is None:
         return Path(stem + suffix)
     # Path() drops a trailing slash, which is how the user says "a folder, maybe new".
@@ -212,6 +215,35 @@ def default_output(model: Model, mode: str, out: str | Path | None, codec: str,
     if several_modes:
         return out.with_name(f"{out.stem}_{mode}{out.suffix or suffix}")
     return out if out.suffix or codec == "png" else out.with_suffix(suffix)
+
+
+def render_output(source: str | Path, modes: Sequence[str], out: str | Path | None,
+                  codec: str, option: str = "-o") -> Output:
+    """What a render of the model file ``source`` writes, for ``core.output``'s checks
+    before any work: each mode's clip (a file, or a folder of PNG frames replaced as a
+    whole) and its sidecar."""
+    several = len(modes) > 1
+    clips = [default_output(source, m, out, codec, several) for m in modes]
+    # "-o DIR/" (or an existing folder) is written into; "-o NAME" with the png codec is the
+    # clip's own folder, replaced as a whole.
+    into = out is not None and (str(out).endswith(("/", "\\")) or Path(out).is_dir())
+    png = codec == "png"
+    return Output(option, out, folder=into or (png and not several),
+                  replaces=png and not into and not several,
+                  files=tuple([sidecar_path(c) for c in clips] + ([] if png else clips)),
+                  folders=tuple(clips if png else ()))
+
+
+def render_inputs(source: str | Path, texture: str | Path | None = None,
+                  camera_from: str | Path | None = None,
+                  scene: str | Path | None = None) -> list[Path]:
+    """Every file a render of ``source`` reads: the model's own (``load.input_files``),
+    the reused sidecar and a scene file."""
+    from renderer.load import input_files
+
+    files = input_files(source, texture)
+    files += [Path(p) for p in (camera_from, scene) if p is not None and Path(p).is_file()]
+    return files
 
 
 def _sidecar(prepared: _Prepared, renderer: Any, mode: str, clip: Path, codec: str,
@@ -278,7 +310,7 @@ def render_turntables(model_or_path: Model | str | Path, modes: Sequence[str] = 
     sidecars = []
     with _session(model_or_path, scene, camera_from, texture, allow_missing_textures,
                   overrides, backend) as (prepared, renderer):
-        outputs = [default_output(prepared.model, m, out, codec, len(modes) > 1)
+        outputs = [default_output(prepared.model.source, m, out, codec, len(modes) > 1)
                    for m in modes]
         angles = turntable_angles(prepared.scene)
         with Progress(len(angles) * len(modes), "rendering", enabled=progress) as bar:
@@ -295,7 +327,7 @@ def render_turntables(model_or_path: Model | str | Path, modes: Sequence[str] = 
                         bar.update(status=mode)
                 info = _sidecar(prepared, renderer, mode, clip, codec, crf,
                                 writer.frames_written)
-                write_text_atomic(sidecar_path(clip), json.dumps(info, indent=2) + "\n")
+                write_json(sidecar_path(clip), info, indent=2)
                 sidecars.append(info)
     return sidecars
 

@@ -17,8 +17,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from renderer.core.atomic import write_text_atomic
 from renderer.core.hashing import file_sha256
+from renderer.core.output import write_json
 
 # Files up to this size are hashed on every check: sidecars, score files, distortion records,
 # MTLs and small models cost microseconds; clips and big models only with --verify, or when
@@ -63,7 +63,7 @@ def read_entry(path: Path) -> dict[str, Any] | None:
 
 
 def write_entry(path: Path, entry: dict[str, Any]) -> None:
-    write_text_atomic(path, json.dumps(entry, indent=2) + "\n")
+    write_json(path, entry, indent=2)
 
 
 def files_match(root: Path, entry: dict[str, Any], *, verify: bool = False,

@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from renderer import __version__
-from renderer.core.atomic import check_writable_dir, remove_stale, write_text_atomic
+from renderer.core.atomic import check_writable_dir, remove_stale
 from renderer.core.errors import RendererError, UsageError
+from renderer.core.output import write_json, write_text
 from renderer.core.parallel import cpu_count
 from renderer.core.progress import Progress
 from renderer.metrics.registry import METRICS, metric_names
@@ -351,12 +352,12 @@ def _write_results(plan: Plan, rows: list[dict[str, Any]]) -> tuple[Path, Path]:
     for row in rows:
         writer.writerow({k: ("" if row[k] is None else repr(row[k])
                              if isinstance(row[k], float) else row[k]) for k in names})
-    write_text_atomic(csv_path, buffer.getvalue())
+    write_text(csv_path, buffer.getvalue())
     document = {"tool": "run-study", "version": __version__,
                 "manifest": str(plan.manifest.path), "metrics": list(plan.manifest.metrics),
                 "mesh_metrics": list(plan.manifest.mesh_metrics),
                 "modes": list(plan.manifest.modes), "rows": rows}
-    write_text_atomic(json_path, json.dumps(document, indent=2) + "\n")
+    write_json(json_path, document, indent=2)
     return csv_path, json_path
 
 
@@ -384,6 +385,7 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
                          "workers")
     manifest = load_manifest(manifest_path)
     plan = build_plan(manifest, Path(out_dir))
+    _refuse_inputs(plan, option="-o")
     summary: dict[str, Any] = {"manifest": str(manifest.path), "out_dir": str(plan.out_dir),
                                "dry_run": dry_run,
                                "executor": scheduler or f"local:{workers or cpu_count()}"}
@@ -418,6 +420,21 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
     return {**summary, "jobs": jobs, "counts": counts, "rows": rows, "cleaned": cleaned,
             "results": {"csv": str(csv_path), "json": str(json_path)},
             "ok": counts["failed"] == 0 and counts["blocked"] == 0}
+
+
+def _refuse_inputs(plan: Plan, option: str) -> None:
+    """No job may write over the manifest or a file a model pulls in (a model kept inside
+    the study folder where a distortion's folder will be replaced, for one)."""
+    from renderer.core.output import refuse_inputs
+    from renderer.load import input_files
+
+    manifest = plan.manifest
+    inputs = [manifest.path, *(f for m in manifest.models for f in input_files(m.path, m.texture))]
+    if manifest.scene is not None and Path(manifest.scene).is_file():
+        inputs.append(Path(manifest.scene))
+    targets = [plan.out_dir / "results.csv", plan.out_dir / "results.json",
+               plan.out_dir / "jobs", *(p for job in plan.jobs.values() for p in job.outputs)]
+    refuse_inputs(f"{option} {plan.out_dir}", targets, inputs)
 
 
 @contextlib.contextmanager

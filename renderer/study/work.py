@@ -14,7 +14,6 @@ goes away (killed, crashed) and on SIGTERM, SIGINT or SIGHUP, unwinding the job 
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import threading
@@ -23,8 +22,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from renderer.core.atomic import write_text_atomic
 from renderer.core.errors import RendererError
+from renderer.core.output import write_json
 from renderer.core.signals import Terminated, die_with_parent, exit_by_deadline
 
 
@@ -161,7 +160,7 @@ def _score(spec: dict[str, Any]) -> dict[str, Any]:
     document = {"tool": "run-study", "key": spec["key"], "reference": spec["reference"],
                 "distortions": dict(zip(names, clips, strict=True)),
                 "metrics": list(spec["metrics"]), "scores": scores}
-    write_text_atomic(spec["out"], json.dumps(document, indent=1) + "\n")
+    write_json(spec["out"], document, indent=1)
     return {"scored": names, "warnings": warnings}
 
 
@@ -175,5 +174,5 @@ def _mesh(spec: dict[str, Any]) -> dict[str, Any]:
     document = {"tool": "run-study", "key": spec["key"], "reference": spec["reference"],
                 "distorted": spec["distorted"], "metrics": list(spec["metrics"]),
                 "scores": scores}
-    write_text_atomic(spec["out"], json.dumps(document, indent=1) + "\n")
+    write_json(spec["out"], document, indent=1)
     return {"scored": [spec["distorted"]], "warnings": []}
