@@ -17,6 +17,7 @@ from renderer.metrics.registry import metric_names
 
 
 def _run(prog: str, body: Callable[[], int | None]) -> int:
+    from renderer.core.output import safe_text
     from renderer.core.signals import Terminated, terminate_as_interrupt
 
     try:
@@ -24,10 +25,10 @@ def _run(prog: str, body: Callable[[], int | None]) -> int:
         with terminate_as_interrupt():
             return int(body() or 0)
     except UsageError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {safe_text(str(exc))}", file=sys.stderr)
         return 2
     except RendererError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {safe_text(str(exc))}", file=sys.stderr)
         return 1
     except Terminated as exc:
         print(f"{prog}: terminated ({exc})", file=sys.stderr)

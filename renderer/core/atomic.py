@@ -76,7 +76,8 @@ def _temp_name(final: Path, kind: str, keep_suffix: bool) -> str:
     name, suffix = (final.stem, final.suffix) if keep_suffix else (final.name, "")
     tail = f".{_host()}.{_owner()}.{secrets.token_hex(4)}.{kind}{suffix}"
     room = _NAME_MAX - 1 - len(tail.encode())
-    while len(name.encode()) > room:
+    # The length on disk: fsencode also counts bytes of a name that is not UTF-8.
+    while len(os.fsencode(name)) > room:
         name = name[:-1]
     return f".{name}{tail}"
 

@@ -16,8 +16,10 @@ Codecs:
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import queue
+import signal
 import subprocess
 import sys
 import tempfile
@@ -29,7 +31,7 @@ from typing import IO
 
 import numpy as np
 
-from renderer.core.atomic import atomic_path
+from renderer.core.atomic import FULL_ERRNOS, atomic_path
 from renderer.core.errors import RendererError, UsageError
 from renderer.core.params import Param
 from renderer.io.ffmpeg import PNG_PATTERN, ffmpeg_exe, ffmpeg_reason, widen_pipe
@@ -186,7 +188,21 @@ class ClipWriter:
 
     def _failure(self, what: str = "ffmpeg failed") -> RendererError:
         assert self._stderr is not None
-        return RendererError(f"{self.path}: {what} ({ffmpeg_reason(self._stderr)})")
+        reason = ffmpeg_reason(self._stderr)
+        code = self._proc.poll() if self._proc is not None else None
+        if code is not None and -code == signal.SIGXFSZ:
+            # Killed by the file-size limit (ulimit -f), before it could say anything.
+            return RendererError(f"{self.path}: {os.strerror(errno.EFBIG)} (the file-size "
+                                 f"limit stopped ffmpeg)")
+        for number in FULL_ERRNOS:
+            if os.strerror(number) in reason:
+                return RendererError(f"{self.path}: {os.strerror(number)}")
+        if code is not None and code < 0 and reason == "no message":
+            try:
+                reason = f"killed by {signal.Signals(-code).name}"
+            except ValueError:
+                reason = f"killed by signal {-code}"
+        return RendererError(f"{self.path}: {what} ({reason})")
 
     def write(self, frame: np.ndarray) -> None:
         """Queue one (H, W, 3) uint8 RGB frame, row 0 at the top."""

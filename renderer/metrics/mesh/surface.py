@@ -264,7 +264,11 @@ def load_surface(path: str | Path) -> Surface:
         import trimesh
 
         try:
-            mesh = trimesh.load(path, process=False, force="mesh")
+            # An open file, not the name: trimesh hashes the name as UTF-8, and a name
+            # need not be.
+            with open(path, "rb") as handle:
+                mesh = trimesh.load(handle, file_type=path.suffix[1:].lower(), process=False,
+                                    force="mesh")
         except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds
             raise RendererError(f"{path}: cannot read {path.suffix[1:].upper()} file "
                                 f"({type(exc).__name__}: {exc})") from None
