@@ -424,9 +424,14 @@ NO_TMPFS = _no_tmpfs()
 def test_a_really_full_disk_names_the_output(tmp_path, clips):
     """The commands the fault tests found, writing to a tmpfs that is full. The tmpfs is
     mounted in a private mount namespace (unshare), so it cannot outlive the test."""
+    from _analysis_synthetic import make_study
+
     model = _cube(tmp_path / "m")
     a, b = _off(tmp_path / "a.off"), _off(tmp_path / "b.off", 1.1)
     manifest = _study_manifest(tmp_path, model)
+    study = tmp_path / "study"
+    make_study(study, models=("squirrel", "hulk"), observers=3, seed=4,
+               columns=("model", "distortion", "mode", "psnr", "status", "error"))
     disk = tmp_path / "disk"
     disk.mkdir()
     commands = [
@@ -436,6 +441,9 @@ def test_a_really_full_disk_names_the_output(tmp_path, clips):
          disk / "m.csv"),
         (["main_distort", model, "-o", disk / "d", "--quantize", "6"], disk / "d"),
         (["main_study", manifest, "-o", disk / "st", "--quiet"], disk / "st" / "results.csv"),
+        (["main_analyze", "--rankings", study / "rankings.csv", "--objective",
+          study / "results.csv", "-o", disk / "report", "--bootstrap", "0", "-q"],
+         disk / "report"),
     ]
     lines = [f"mount -t tmpfs -o size=32k tmpfs {disk}", f"head -c 32k /dev/zero > {disk}/fill"]
     for k, (argv, _) in enumerate(commands):

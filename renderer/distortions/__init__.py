@@ -36,14 +36,17 @@ RECORD = "distortion.json"
 
 
 def check_parameters(parameters: Mapping[str, Any],
-                     preset: str | Sequence[str] | None = None,
+                     preset: str | Sequence[str] | None = None, *,
+                     settings_need_operation: bool = True,
                      ) -> tuple[dict[str, Any], dict[str, Any], list[str]]:
     """Validate distortion parameters against the registry, before any file is touched.
 
     ``parameters`` maps operation names (``quantize``) to strengths and setting names
     (``smooth_method``) to values; None means not given. Presets (``MODEL:ID``) add their
-    operations; the same operation twice is a usage error. Returns (operations in
-    application order, every setting with its default filled in, preset names).
+    operations; the same operation twice is a usage error, and so is a setting whose
+    operation is not applied (it would change nothing; ``settings_need_operation=False``
+    for a caller whose operations come later, from per-model presets). Returns (operations
+    in application order, every setting with its default filled in, preset names).
     """
     known = set(OPERATIONS.names()) | set(settings())
     unknown = sorted(set(parameters) - known)
@@ -62,6 +65,11 @@ def check_parameters(parameters: Mapping[str, Any],
     for operation in OPERATIONS:
         if operation.name in strengths:
             ops[operation.name] = _checked(operation.strength, strengths[operation.name])
+    for name, (operation, setting) in settings().items():
+        if settings_need_operation and name in given and operation.name not in ops:
+            raise UsageError(f"{setting.param.flag} {given[name]}: a setting of "
+                             f"{operation.strength.flag}, which is not given (it would "
+                             f"change nothing)")
     chosen: dict[str, Any] = {}
     for name, (_, setting) in settings().items():
         value = given.get(name, setting.param.default)
@@ -91,7 +99,7 @@ def input_hash(model: Model) -> dict[str, Any]:
     for material in model.materials:
         if material.texture is not None and Path(material.texture.source).is_file():
             files.append(Path(material.texture.source))
-    files = list({str(f.resolve()): f for f in files}.values())
+    files = list({os.path.realpath(f): f for f in files}.values())
     base = Path(model.source).parent
     per_file = {}
     for f in files:

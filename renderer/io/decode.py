@@ -7,11 +7,14 @@ process writing raw frames to a pipe cost more CPU per frame: docs/metrics.md). 
 decoding releases the GIL, so clips decode in parallel threads.
 
 ``kind="y"`` yields luma. For YUV clips it is the Y plane exactly as stored (uint8): no
-range or matrix conversion (tested bit for bit against ffmpeg's raw output). For RGB
-clips (libx264rgb, FFV1 RGB, PNG) it is ``0.299 R + 0.587 G + 0.114 B`` (ITU-R BT.601 luma
-weights) as float32 without rounding, unless ``encode_as`` asks for the Y an encoder would
-store: then the frame goes through FFmpeg's swscale to 8-bit YUV with that matrix and range,
-as our H.264 encoder converts (tested bit for bit against it), and its Y plane is yielded.
+range or matrix conversion (tested bit for bit against ffmpeg's raw output), unless
+``encode_as`` asks for another range: then FFmpeg's swscale converts the frame to that
+range, as ffmpeg's ``scale=out_range=...`` filter does (tested bit for bit against it).
+For RGB clips (libx264rgb, FFV1 RGB, PNG) it is ``0.299 R + 0.587 G + 0.114 B`` (ITU-R
+BT.601 luma weights) as float32 without rounding, unless ``encode_as`` asks for the Y an
+encoder would store: then the frame goes through swscale to 8-bit YUV with that matrix and
+range, as our H.264 encoder converts (tested bit for bit against it), and its Y plane is
+yielded. A gray clip whose range is not tagged is full range, as swscale takes it.
 """
 
 from __future__ import annotations
@@ -152,7 +155,9 @@ def probe(path: Path | str, *, count_frames: bool = False) -> VideoInfo:
         duration = None
         if png_count is None and container.duration is not None:
             duration = container.duration / av.time_base
-        full = _RANGES.get(int(ctx.color_range)) == "JPEG" or pix_fmt.startswith("yuvj")
+        tagged = _RANGES.get(int(ctx.color_range))
+        full = tagged == "JPEG" or pix_fmt.startswith("yuvj") or (
+            pix_fmt == "gray" and tagged is None)
         return VideoInfo(path, ctx.width, ctx.height, frames, fps, pix_fmt, ctx.codec.name,
                          duration, _MATRICES.get(int(ctx.colorspace), "ITU601"), full)
 
@@ -165,7 +170,8 @@ def iter_frames(path: Path | str, kind: str = "y", *, info: VideoInfo | None = N
 
     ``kind="y"``: (H, W) luma — uint8 Y plane as stored for YUV clips, float32 BT.601 luma
     for RGB clips, or with ``encode_as`` (a YUV clip's info) the uint8 Y that clip's matrix
-    and range give, rounded as the encoder rounds. ``kind="rgb"``: (H, W, 3) uint8 (YUV clips
+    and range give, rounded as the encoder rounds (for a YUV clip: its own Y converted to
+    ``encode_as``'s range). ``kind="rgb"``: (H, W, 3) uint8 (YUV clips
     are converted with the matrix and range they are tagged with). Decoding errors,
     including corruption, raise RendererError naming the file and the frame where decoding
     broke. ``threads``: the decoder's threads, by default one per core.
@@ -175,8 +181,8 @@ def iter_frames(path: Path | str, kind: str = "y", *, info: VideoInfo | None = N
     path = Path(path)
     info = info or probe(path)
     w, h = info.width, info.height
-    stored_y = kind == "y" and not info.is_rgb
-    if stored_y and info.pix_fmt not in _YUV8_FMTS:
+    stored_y = kind == "y" and not info.is_rgb and encode_as is None
+    if kind == "y" and not info.is_rgb and info.pix_fmt not in _YUV8_FMTS:
         raise RendererError(f"{path}: pixel format {info.pix_fmt} is not supported for "
                             f"luma scoring (8-bit YUV or RGB only)")
     _check_input(path)
@@ -191,13 +197,20 @@ def iter_frames(path: Path | str, kind: str = "y", *, info: VideoInfo | None = N
         ctx.options = {"err_detect": "explode"}
         try:
             for frame in container.decode(stream):
+                if (frame.width, frame.height) != (w, h):
+                    raise RendererError(_size_change(path, index, frame, w, h))
                 if stored_y:
                     plane = frame.planes[0]
                     yield np.frombuffer(plane, np.uint8).reshape(h, plane.line_size)[:, :w]
                 elif kind == "y" and encode_as is not None:
-                    yuv = frame.reformat(format="yuv420p", dst_colorspace=encode_as.matrix,
-                                         dst_color_range="JPEG" if encode_as.full_range
-                                         else "MPEG")
+                    # A YUV clip keeps its own matrix (only its range changes); the
+                    # source range is the one probe reports, as swscale would take it.
+                    yuv = frame.reformat(
+                        format="yuv420p",
+                        src_colorspace=None if info.is_rgb else info.matrix,
+                        src_color_range=None if info.is_rgb else _range(info),
+                        dst_colorspace=encode_as.matrix if info.is_rgb else info.matrix,
+                        dst_color_range=_range(encode_as))
                     plane = yuv.planes[0]
                     yield np.frombuffer(plane, np.uint8).reshape(h, plane.line_size)[:, :w]
                 else:
@@ -209,6 +222,17 @@ def iter_frames(path: Path | str, kind: str = "y", *, info: VideoInfo | None = N
                                 f"({_reason(exc)})") from None
     if index == 0:
         raise RendererError(f"{path}: the video has no frames")
+
+
+def _size_change(path: Path, index: int, frame: av.VideoFrame, w: int, h: int) -> str:
+    """A frame of another size than the clip's first: its file in a PNG folder."""
+    where = path / (PNG_PATTERN % index) if path.is_dir() else f"{path}: frame {index}"
+    return (f"{where}: {frame.width}x{frame.height}, but the clip's frames are {w}x{h} "
+            f"(every frame of a clip must have one size)")
+
+
+def _range(info: VideoInfo) -> str:
+    return "JPEG" if info.full_range else "MPEG"
 
 
 def _to_rgb(frame: av.VideoFrame, info: VideoInfo) -> np.ndarray:

@@ -14,6 +14,7 @@ Decisions where the formats are silent (also in docs of each module):
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 from typing import Any
@@ -50,8 +51,9 @@ def _load(
     kind = _check_path(path)
     tex = Path(texture) if texture is not None else None
     if tex is not None and not tex.is_file():
-        what = "is a directory" if tex.is_dir() else "not found"
-        raise RendererError(f"{tex}: texture file {what}")
+        from renderer.load.images import why_not_a_file
+
+        raise RendererError(f"{tex}: texture file {why_not_a_file(tex)}")
     if kind == "obj":
         from renderer.load.obj import load_obj as loader
     else:
@@ -86,6 +88,19 @@ def _validate(model: Model) -> None:
     lo, hi = model.bounds
     if not np.all(hi - lo >= 0) or float(np.max(hi - lo)) == 0.0:
         raise RendererError(f"{path}: model has zero size (all vertices at one point)")
+    if not any(_has_area(m.positions, m.faces) for m in model.meshes):
+        raise RendererError(f"{path}: model has no faces of non-zero size (every face "
+                            f"repeats or lines up its corners): nothing to render")
+
+
+def _has_area(positions: np.ndarray, faces: np.ndarray, chunk: int = 4096) -> bool:
+    """Whether some face has a non-zero area; chunk by chunk, since the first one settles
+    it for almost every model."""
+    for start in range(0, len(faces), chunk):
+        c = positions[faces[start:start + chunk]].astype(np.float64)
+        if np.any(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]) != 0):
+            return True
+    return False
 
 
 def input_files(path: str | Path, texture: str | Path | None = None) -> list[Path]:
@@ -111,7 +126,7 @@ def input_files(path: str | Path, texture: str | Path | None = None) -> list[Pat
         files.append(Path(texture))
     unique: dict[str, Path] = {}
     for f in files:
-        unique.setdefault(str(f.resolve()), f)
+        unique.setdefault(os.path.realpath(f), f)  # never raises, unlike resolve()
     return list(unique.values())
 
 

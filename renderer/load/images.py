@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import io
+import os
 import warnings
 from pathlib import Path
 
@@ -125,6 +127,21 @@ def image_size(path: Path) -> tuple[int, int] | None:
         return None
 
 
+def why_not_a_file(path: Path) -> str:
+    """Why ``path`` cannot be read as a file, in words (after ``is_file()`` said no)."""
+    if path.is_dir():
+        return "is a directory"
+    try:
+        os.stat(path)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "is a symbolic-link loop"
+        if path.is_symlink():
+            return f"is a symbolic link to a missing file ({os.readlink(path)})"
+        return "not found"
+    return "is not a regular file"
+
+
 class TextureCache:
     """Decode each file once even when several materials share it."""
 
@@ -134,10 +151,10 @@ class TextureCache:
         self._cache: dict[Path, Texture] = {}
 
     def get(self, path: Path) -> Texture:
-        key = path.resolve()
+        # realpath, not Path.resolve: that raises on a symbolic-link loop.
+        key = Path(os.path.realpath(path))
         if key not in self._cache:
             if not path.is_file():
-                what = "is a directory" if path.is_dir() else "not found"
-                raise TextureError(f"{path}: texture file {what}")
+                raise TextureError(f"{path}: texture file {why_not_a_file(path)}")
             self._cache[key] = decode_image(path, str(path), self.max_size, self.warn)
         return self._cache[key]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import logging
+import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -83,7 +84,7 @@ def _mtl_files(mtllibs: list[str], obj: Path) -> list[tuple[str, Path]]:
             names = without_comment(rest).split()
         for name in names:
             p, _ = resolve_texture_path(name, obj.parent)
-            key = p.resolve() if p.exists() else p
+            key = Path(os.path.realpath(p)) if p.exists() else p
             if key not in seen:
                 seen.add(key)
                 out.append((name, p))
@@ -374,8 +375,17 @@ def _trimesh_geometry(tm_text: str, synthetic: bytes, path: Path
     return out
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _mesh(g: dict[str, Any], mat_idx: int, path: Path) -> Mesh:
-    positions = np.asarray(g["vertices"], dtype=np.float32)
+    read = np.asarray(g["vertices"], dtype=np.float64)
+    finite = read[np.isfinite(read)]
+    if finite.size and float(np.max(np.abs(finite))) > _FLOAT32_MAX:
+        # The model is single precision (the GPU's): such a coordinate would become inf.
+        raise RendererError(f"{path}: a vertex coordinate is {np.max(np.abs(finite)):.3g}, "
+                            f"beyond single precision ({_FLOAT32_MAX:.3g}); rescale the model")
+    positions = read.astype(np.float32)
     if positions.ndim != 2 or positions.shape[1] != 3:
         raise RendererError(f"{path}: vertices do not all have three coordinates")
     faces = np.asarray(g["faces"])

@@ -14,6 +14,9 @@ given has passed through here first:
 - Face indices: 0, a positive index beyond the file's ``v``/``vt``/``vn`` count and a
   relative index reaching before the first element are errors naming the file and line.
   Indices may refer forward (trimesh reads every vertex before any face, as most readers do).
+- Faces: a face line with fewer than three corners, and a corner cut short (``f 1/``,
+  ``1/2/``: a file cut inside a face line) are errors naming the file and line (trimesh
+  would drop the face silently).
 - Face layouts: where one material's faces mix corners with and without ``vt`` (or ``vn``),
   the faces are regrouped by layout under their own synthetic material names, so each group
   trimesh reads is uniform and only the faces without UVs lose the texture.
@@ -149,9 +152,31 @@ def _face_corners(tm_text: str) -> str:
     return " ".join(line[2:] for line in chunk.split("\n") if line.startswith("f "))
 
 
+def _short_face(tm_text: str) -> bool:
+    """Whether some face line has fewer than three corners: a few vectorised passes over
+    the face lines (a regular expression over them costs seconds at 500k faces)."""
+    first = tm_text.find("\nf")
+    if first < 0:
+        return False
+    # From the first face line to the end: a file cut short ends in its last one.
+    text = np.frombuffer(tm_text[first:].encode("utf-8", "replace") + b"\n", np.uint8)
+    # Words (the keyword and each corner) begin where a printable byte follows a blank,
+    # tab, carriage return or line end: every byte up to the space is <= 32.
+    words = np.flatnonzero((text[:-1] <= 32) & (text[1:] > 32)) + 1
+    newlines = np.flatnonzero(text == 10)
+    starts, ends = newlines[:-1] + 1, newlines[1:]
+    after = np.minimum(starts + 1, len(text) - 1)
+    face = (text[starts] == 102) & (text[after] <= 32)  # "f", then a blank or the line end
+    count = np.searchsorted(words, ends[face]) - np.searchsorted(words, starts[face])
+    return bool(np.any(count < 4))  # the keyword and three corners
+
+
 def _faces_are_plain(tm_text: str) -> bool:
     """True when every face corner has one layout and every index is a positive one in
-    range: then trimesh reads the faces as written. False means "look line by line"."""
+    range, and every face has three corners or more: then trimesh reads the faces as
+    written. False means "look line by line"."""
+    if _short_face(tm_text):
+        return False
     body = _face_corners(tm_text)
     if not body:
         return True
@@ -238,9 +263,9 @@ def line_by_line(tm_text: str, path: Path) -> tuple[str, set[str]]:
         elif key == "f":
             corners = rest.split()
             if len(corners) < 3:
-                # As trimesh, which skips it: a face needs three corners.
-                out.append("")
-                continue
+                raise RendererError(f"{path}:{number}: face '{line.strip()}' has "
+                                    f"{len(corners)} corner{'s' * (len(corners) != 1)}; a "
+                                    f"face needs at least 3 (a file cut short?)")
             refs = [_corner(c, seen, totals, path, number) for c in corners]
             has_uv = all(r[1] is not None for r in refs)
             has_normal = all(r[2] is not None for r in refs)
@@ -273,7 +298,8 @@ def _check_numbers(rest: str, key: str, path: Path, number: int) -> None:
 def _corner(text: str, seen: list[int], totals: list[int], path: Path, number: int
             ) -> tuple[int, int | None, int | None]:
     parts = text.split("/")
-    if len(parts) > 3 or not parts[0]:
+    # Only vt may be left out, and only before a vn (v//vn): "1/" and "1/2/" are cut short.
+    if len(parts) > 3 or not parts[0] or (len(parts) > 1 and not parts[-1]):
         raise RendererError(f"{path}:{number}: face corner {text!r} is not v, v/vt, v//vn "
                             "or v/vt/vn")
     out: list[int | None] = []

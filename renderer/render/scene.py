@@ -62,8 +62,12 @@ class ColourParam(Param):
 SCENE_PARAMS: tuple[Param, ...] = (
     Param("width", int, 1920, "frame width in pixels", low=1),
     Param("height", int, 1080, "frame height in pixels", low=1),
-    Param("duration", float, 15.0, "clip length in seconds", low=0.0, open_low=True),
-    Param("fps", float, 30.0, "frames per second", low=0.0, open_low=True),
+    # Upper bounds: a clip is rendered and encoded frame by frame, but its frame angles are
+    # planned up front; an hour at 1000 fps is 3.6 million of them (29 MB), where 1e9 fps
+    # asked for gigabytes before the first frame.
+    Param("duration", float, 15.0, "clip length in seconds", low=0.0, open_low=True,
+          high=3600.0),
+    Param("fps", float, 30.0, "frames per second", low=0.0, open_low=True, high=1000.0),
     Param("degrees", float, 360.0, "rotation over the whole clip"),
     Param("up", str, "y", "the model's vertical axis", choices=("y", "z")),
     ColourParam("background", tuple, (128, 128, 128), "background colour, sRGB 0-255",

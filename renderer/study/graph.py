@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,7 +62,7 @@ class FileHasher:
         self._cache: dict[str, str] = {}
 
     def __call__(self, path: Path) -> str:
-        resolved = str(Path(path).resolve())
+        resolved = os.path.realpath(path)  # never raises, unlike resolve()
         if resolved not in self._cache:
             try:
                 self._cache[resolved] = file_sha256(resolved)
@@ -79,7 +80,8 @@ def model_digest(path: Path, texture: Path | None, hasher: FileHasher) -> dict[s
 
     for f in input_files(path, texture):
         try:
-            name = f.resolve().relative_to(path.parent.resolve()).as_posix()
+            name = Path(os.path.realpath(f)).relative_to(
+                os.path.realpath(path.parent)).as_posix()
         except ValueError:
             name = f.name
         digest[name] = hasher(f) if f.is_file() else "missing"

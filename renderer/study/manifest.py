@@ -273,9 +273,13 @@ class _Parser:
         # now, so that a study fails here and not in its first distortion job.
         from renderer.distortions import check_parameters
 
-        for resolved in (options, *per_model.values()):
+        # Without the models' own presets (bare IDs), the options may lack the operation
+        # their settings belong to; each model's resolved options have it.
+        bare = any(":" not in p for p in presets)
+        for resolved, complete in ((options, not bare),
+                                   *((r, True) for r in per_model.values())):
             try:
-                check_parameters(resolved)
+                check_parameters(resolved, settings_need_operation=complete)
             except UsageError as exc:
                 raise self.fail(f"{where}: {exc}", "distortion", index) from None
         return DistortionEntry(name, options, restrict, presets, per_model)

@@ -109,6 +109,35 @@ class _LocalExecutor:
             self._pool = None
 
 
+def check_scheduler(address: str) -> None:
+    """UsageError naming --scheduler unless ``address`` is SCHEME://HOST:PORT (or
+    HOST:PORT) of a protocol Dask speaks. Checked before Dask's Client is made: one made
+    from an address it cannot parse waits its close timeout when collected, then prints a
+    traceback."""
+    problem = None
+    try:
+        from distributed.comm import registry
+        from distributed.comm.addressing import parse_address, parse_host_port
+    except ImportError as exc:
+        raise RendererError(f"--scheduler {address}: dask.distributed is not installed "
+                            f"({exc})") from None
+    try:
+        scheme, location = parse_address(address)
+        if scheme not in registry.backends:
+            problem = f"unknown protocol {scheme!r} (Dask speaks {', '.join(registry.backends)})"
+        elif scheme in ("tcp", "tls", "ws", "wss"):
+            host, port = parse_host_port(location)
+            if not host or any(c.isspace() for c in host):
+                problem = "no host name"
+            elif not 0 < int(port) < 65536:
+                problem = f"port {port} is not in 1-65535"
+    except (ValueError, TypeError) as exc:
+        problem = str(exc)
+    if problem is not None:
+        raise UsageError(f"--scheduler {address}: not a scheduler address, expected "
+                         f"tcp://HOST:PORT ({problem})")
+
+
 class _DaskExecutor:
     """Jobs as Dask futures on an existing cluster (shared filesystem assumed)."""
 
@@ -383,6 +412,8 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
     if workers is not None and scheduler is not None:
         raise UsageError("--workers applies to the local pool; a Dask cluster has its own "
                          "workers")
+    if scheduler is not None:
+        check_scheduler(scheduler)
     manifest = load_manifest(manifest_path)
     plan = build_plan(manifest, Path(out_dir))
     _refuse_inputs(plan, option="-o")

@@ -26,6 +26,10 @@ from renderer.core.errors import RendererError
 from renderer.model import Model
 
 GEOMETRY_SUFFIXES = (".off", ".ply")
+# Squares of coordinates up to this, and of extents down to its inverse (areas, squared
+# distances, summed over millions of samples), stay far inside float64's range
+# (2.2e-308 to 1.8e308).
+MAX_COORDINATE = 1e100
 _IDS = itertools.count()
 
 
@@ -186,6 +190,11 @@ def _weld(positions: np.ndarray, faces: np.ndarray,
         raise RendererError(f"{source}: mesh has no faces")
     if not np.isfinite(positions).all():
         raise RendererError(f"{source}: vertex coordinates contain NaN or infinity")
+    largest = float(np.max(np.abs(positions))) if len(positions) else 0.0
+    if largest > MAX_COORDINATE:
+        raise RendererError(f"{source}: a vertex coordinate is {largest:.3g}; the metrics "
+                            f"square distances and areas, which overflow beyond "
+                            f"{MAX_COORDINATE:g} (rescale the model)")
     if faces.min() < 0 or faces.max() >= len(positions):
         raise RendererError(f"{source}: a face refers to a vertex that does not exist")
     from renderer.model.geometry import unique_rows
@@ -201,8 +210,13 @@ def _weld(positions: np.ndarray, faces: np.ndarray,
     compact = np.full(len(unique), -1, np.int64)
     compact[used] = np.arange(len(used))
     points = unique[used]
-    if float(np.max(points.max(0) - points.min(0))) == 0.0:
+    extent = float(np.max(points.max(0) - points.min(0)))
+    if extent == 0.0:
         raise RendererError(f"{source}: mesh has zero size (all vertices at one point)")
+    if extent < 1.0 / MAX_COORDINATE:
+        raise RendererError(f"{source}: the mesh is {extent:.3g} across; the metrics square "
+                            f"distances and areas, which underflow below "
+                            f"{1.0 / MAX_COORDINATE:g} (rescale the model)")
     # Points in the k-d tree's leaf order: neighbours in space get nearby indices, so the
     # neighbourhood sums' gathers stay in cache (unique_rows' byte order scatters them).
     from scipy.spatial import cKDTree

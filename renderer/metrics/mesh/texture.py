@@ -38,7 +38,8 @@ class TexturePair:
     reference: np.ndarray   # (H, W, 3) float, sRGB-encoded 0..255
     distorted: np.ndarray   # the same size
     weight: float
-    source: str
+    source: str             # the distorted texture's file
+    reference_source: str = ""
 
 
 def textures(surface: Surface) -> tuple[list[Texture], np.ndarray]:
@@ -95,7 +96,7 @@ def texture_pairs(reference: Surface, distorted: Surface) -> list[TexturePair]:
             dist = d.image[..., :3].astype(np.float64)
         else:
             dist = resize_linear(d.image, *r.size)
-        out.append(TexturePair(ref, dist, float(weight), d.source))
+        out.append(TexturePair(ref, dist, float(weight), d.source, r.source))
     return out
 
 
@@ -115,9 +116,11 @@ def texture_msssim(reference: Surface, distorted: Surface, channel: str = "y") -
     for pair in texture_pairs(reference, distorted):
         h, w = pair.reference.shape[:2]
         if min(h, w) < min_size():
-            raise RendererError(f"{pair.source}: MS-SSIM (5 scales, 11x11 window) needs "
-                                f"textures of at least {min_size()}x{min_size()} px, the "
-                                f"reference's is {w}x{h}")
+            # The distorted texture is compared at the reference's size: the reference's
+            # texture is the one too small.
+            raise RendererError(f"{pair.reference_source}: MS-SSIM (5 scales, 11x11 window) "
+                                f"needs textures of at least {min_size()}x{min_size()} px, "
+                                f"this reference texture is {w}x{h}")
         planes = zip(_planes(pair.reference, channel), _planes(pair.distorted, channel),
                      strict=True)
         values.append(float(np.mean([msssim(r, d) for r, d in planes])))

@@ -189,34 +189,43 @@ def _summary(values: list[float]) -> dict[str, Any]:
 
 def _luma_plan(paths: Sequence[Path], infos: Sequence[VideoInfo],
                channel: str) -> tuple[list[VideoInfo | None], str | None]:
-    """Per clip, the YUV clip whose Y its RGB frames are converted to (or None), and the
-    luma used, in words (None for channel rgb).
+    """Per clip, the YUV clip whose Y its frames are converted to (or None: as stored), and
+    the luma used, in words (None for channel rgb).
 
-    Luma is compared like for like: when every clip stores YUV, each one's Y plane as
-    stored; when every clip stores RGB, BT.601 luma of each; when RGB clips meet YUV
+    Luma is compared like for like: when every clip stores YUV of one range, each one's Y
+    plane as stored; when every clip stores RGB, BT.601 luma of each; a YUV clip of the
+    other range (full against limited: yuvj420p, gray) is converted to the reference's
+    range by FFmpeg's swscale, as ``scale=out_range`` converts it; when RGB clips meet YUV
     clips, the RGB frames are converted to the YUV clips' matrix and range and rounded to
-    8 bits by FFmpeg's swscale, exactly as our H.264 encoder converts them, so a render
-    scores the same against its lossless RGB master as against its own YUV encoding.
+    8 bits by swscale, exactly as our H.264 encoder converts them, so a render scores the
+    same against its lossless RGB master as against its own YUV encoding.
     """
     if channel != "y":
         return [None] * len(infos), None
     yuv = [(p, i) for p, i in zip(paths, infos, strict=True) if not i.is_rgb]
     rgb = [p for p, i in zip(paths, infos, strict=True) if i.is_rgb]
-    if not rgb:
-        return [None] * len(infos), "Y plane as stored (" + ", ".join(
-            sorted({i.yuv_name for _, i in yuv})) + ")"
     if not yuv:
         return [None] * len(infos), infos[0].luma
-    target = yuv[0][1]
-    for p, i in yuv[1:]:
-        if (i.matrix, i.full_range) != (target.matrix, target.full_range):
-            raise RendererError(f"{p}: stored as {i.yuv_name} YUV but {yuv[0][0]} as "
-                                f"{target.yuv_name}: with RGB clips among them, score the "
-                                f"two kinds separately")
-    names = ", ".join(p.name for p in rgb)
-    return ([target if i.is_rgb else None for i in infos],
-            f"Y plane as stored ({target.yuv_name}); RGB clips ({names}) converted to "
-            f"{target.yuv_name} Y, rounded to 8 bits as the H.264 encoder does")
+    target = yuv[0][1]  # the reference, when it is YUV
+    if rgb:
+        for p, i in yuv[1:]:
+            if i.matrix != target.matrix:
+                raise RendererError(f"{p}: stored as {i.yuv_name} YUV but {yuv[0][0]} as "
+                                    f"{target.yuv_name}: with RGB clips among them, score "
+                                    f"the two kinds separately")
+    plan = [target if i.is_rgb or i.full_range != target.full_range else None
+            for i in infos]
+    kept = sorted({i.yuv_name for _, i in yuv if i.full_range == target.full_range})
+    luma = f"Y plane as stored ({', '.join(kept)})"
+    other = [p.name for p, i in yuv if i.full_range != target.full_range]
+    if other:
+        luma += (f"; {'full' if not target.full_range else 'limited'}-range clips "
+                 f"({', '.join(other)}) converted to {'full' if target.full_range else 'limited'}"
+                 f" range as ffmpeg's scale=out_range does")
+    if rgb:
+        luma += (f"; RGB clips ({', '.join(p.name for p in rgb)}) converted to "
+                 f"{target.yuv_name} Y, rounded to 8 bits as the H.264 encoder does")
+    return plan, luma
 
 
 def _warn_stderr(message: str) -> None:
@@ -279,6 +288,13 @@ def score_clips(reference: Path | str, distorted: Path | str | Sequence[Path | s
     if n == 0:
         raise RendererError(f"{ref_path if ref_info.frames == 0 else dist_paths[0]}: "
                             f"the video has no frames")
+    for p, info in zip(dist_paths, infos, strict=True):
+        # A PNG folder has no rate of its own (the demuxer's default stands in for one).
+        if not (p.is_dir() or ref_path.is_dir()) and info.fps and ref_info.fps and \
+                abs(info.fps - ref_info.fps) > 1e-3 * ref_info.fps:
+            warnings.append(f"{p}: {info.fps:g} fps but the reference {ref_path} has "
+                            f"{ref_info.fps:g} fps; scored frame by frame, as if the rates "
+                            f"were equal")
     if truncate and any(info.frames != ref_info.frames for info in infos):
         counts = ", ".join(f"{p}: {i.frames}" for p, i in zip(dist_paths, infos, strict=True))
         warnings.append(f"frame counts differ ({ref_path}: {ref_info.frames}, {counts}); "
