@@ -309,6 +309,7 @@ def test_a_manifest_setting_without_its_operation_is_named_but_a_models_preset_c
     ("tcp://host", "missing port number"),
     ("foo://host:1", "unknown protocol 'foo'"),
     ("tcp://host:99999", "port 99999 is not in 1-65535"),
+    ("inproc://x", "an in-process address"),
 ])
 def test_a_scheduler_address_that_is_not_one_fails_at_once(address, problem, tmp_path, capsys,
                                                            monkeypatch):
@@ -334,3 +335,31 @@ def test_a_scheduler_address_that_is_not_one_fails_at_once(address, problem, tmp
     assert f"--scheduler {address}: not a scheduler address, expected tcp://HOST:PORT" in line
     assert problem in line
     assert not (tmp_path / "st").exists()
+
+
+def test_a_scheduler_dask_cannot_connect_to_leaves_one_line_and_no_collected_client(tmp_path):
+    """TLS without a security context: Dask's Client fails half-way through its constructor.
+    Collected as it was, it waited its close timeout, then printed a traceback."""
+    import sys
+
+    from conftest import REPO
+
+    manifest = tmp_path / "s.toml"
+    manifest.write_text(textwrap.dedent(f"""\
+        modes = ["albedo"]
+        metrics = ["psnr"]
+        [[model]]
+        name = "m"
+        path = "{_textured(tmp_path / 'm')}"
+        [[distortion]]
+        name = "Q"
+        quantize = 8
+        """))
+    result = subprocess.run([sys.executable, "-c", "import cli; cli.main_study()", manifest,
+                             "-o", tmp_path / "st", "--scheduler", "tls://127.0.0.1:1"],
+                            cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("run-study: error: --scheduler tls://127.0.0.1:1: cannot reach "
+                               "the Dask scheduler ("), lines

@@ -123,8 +123,11 @@ def check_scheduler(address: str) -> None:
                             f"({exc})") from None
     try:
         scheme, location = parse_address(address)
-        if scheme not in registry.backends:
-            problem = f"unknown protocol {scheme!r} (Dask speaks {', '.join(registry.backends)})"
+        remote = [name for name in registry.backends if name != "inproc"]
+        if scheme == "inproc":
+            problem = "an in-process address, which no other process can reach"
+        elif scheme not in registry.backends:
+            problem = f"unknown protocol {scheme!r} (Dask speaks {', '.join(remote)})"
         elif scheme in ("tcp", "tls", "ws", "wss"):
             host, port = parse_host_port(location)
             if not host or any(c.isspace() for c in host):
@@ -147,20 +150,26 @@ class _DaskExecutor:
         except ImportError as exc:
             raise RendererError(f"--scheduler {address}: dask.distributed is not installed "
                                 f"({exc})") from None
+        # Made in two steps so that a constructor failing half-way can be marked closed:
+        # collected as it is, its __del__ would wait its 40 s close timeout for a
+        # connection that never was, then print a traceback.
+        client = Client.__new__(Client)
         try:
-            self.client = Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise RendererError(f"{address}: cannot reach the Dask scheduler "
+            client.__init__(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
+        except Exception as exc:  # noqa: BLE001 - TLS without a context, UCX absent, ...
+            client.status = "closed"
+            raise RendererError(f"--scheduler {address}: cannot reach the Dask scheduler "
                                 f"({' '.join(str(exc).split()) or type(exc).__name__})") \
                 from None
+        self.client = client
         try:
             # Jobs sent to a scheduler without workers would wait forever, silently.
             self.client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
         except (TimeoutError, OSError) as exc:
             self.client.close()
-            raise RendererError(f"{address}: no Dask worker joined the scheduler within "
-                                f"{WORKER_TIMEOUT} ({type(exc).__name__}); start some with "
-                                f"'dask worker {address} --nthreads 1'") from None
+            raise RendererError(f"--scheduler {address}: no Dask worker joined the scheduler "
+                                f"within {WORKER_TIMEOUT} ({type(exc).__name__}); start some "
+                                f"with 'dask worker {address} --nthreads 1'") from None
         self._run = uuid.uuid4().hex[:8]
         self._submitted: list[Any] = []
 
