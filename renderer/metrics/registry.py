@@ -45,8 +45,8 @@ class Metric:
 
 
 # Mesh-metric parameters (docs/mesh-metrics.md gives each default's source).
-# The upper bound keeps the samples' memory (about 340 bytes each, both directions) under
-# 4 GiB: a larger count is refused before any allocation, not met by a MemoryError.
+# The upper bound keeps the samples of both directions under 4 GiB of memory: a larger count
+# is refused before any allocation, not met by a MemoryError.
 _SAMPLES = Param("samples", int, 100_000, "area-uniform samples per surface for rmse and "
                  "hausdorff (at least one per face)", low=1000, high=10_000_000)
 _SDCD_A = Param("sdcd_a", float, 1.0, "SDCD's stabilising constant a (eq. 2); 1 as MSDM2's "

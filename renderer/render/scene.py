@@ -63,7 +63,7 @@ SCENE_PARAMS: tuple[Param, ...] = (
     Param("width", int, 1920, "frame width in pixels", low=1),
     Param("height", int, 1080, "frame height in pixels", low=1),
     # Upper bounds: a clip is rendered and encoded frame by frame, but its frame angles are
-    # planned up front; an hour at 1000 fps is 3.6 million of them (29 MB), where 1e9 fps
+    # planned up front: an hour at 1000 fps is 3.6 million of them, where an unbounded rate
     # asked for gigabytes before the first frame.
     Param("duration", float, 15.0, "clip length in seconds", low=0.0, open_low=True,
           high=3600.0),
