@@ -11,9 +11,15 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from renderer.core.errors import RendererError, UsageError
 from renderer.metrics.registry import metric_names
+
+if TYPE_CHECKING:  # the output layer is imported by the commands that write
+    from renderer.core.output import Outputs
+    from renderer.metrics.tables import Rows
 
 
 def _run(prog: str, body: Callable[[], int | None]) -> int:
@@ -120,7 +126,7 @@ def main_render(argv: Sequence[str] | None = None) -> int:
         parser.error("give a MODEL file or --demo (not both)")
 
     def body() -> int:
-        from renderer.core.output import Outputs, json_text, write_stdout
+        from renderer.core.output import check_outputs, json_text, write_stdout
         from renderer.load import inspect_model
         from renderer.render.turntable import render_inputs, render_output, render_turntables
 
@@ -138,8 +144,10 @@ def main_render(argv: Sequence[str] | None = None) -> int:
             return 0
         modes = ("shaded", "albedo") if args.mode == "both" else (args.mode,)
         options = _parsed(_render_params(), args)
-        Outputs([render_output(model_path, modes, args.output, options.get("codec", "h264"))],
-                inputs=render_inputs(model_path, args.texture, args.camera_from, args.scene))
+        check_outputs([render_output(model_path, modes, args.output,
+                                     options.get("codec", "h264"))],
+                      inputs=render_inputs(model_path, args.texture, args.camera_from,
+                                           args.scene))
         sidecars = render_turntables(
             model_path, modes, args.output, args.scene, camera_from=args.camera_from,
             texture=args.texture, allow_missing_textures=args.allow_missing_textures,
@@ -218,7 +226,7 @@ def main_score(argv: Sequence[str] | None = None) -> int:
     raise SystemExit(_run(parser.prog, body))
 
 
-def _score_outputs(args: argparse.Namespace, inputs: Sequence[object]):
+def _score_outputs(args: argparse.Namespace, inputs: Sequence[str | Path]) -> Outputs:
     """score-clips' and score-meshes' --json and --csv, checked against their inputs."""
     from renderer.core.output import Output, Outputs
 
@@ -226,7 +234,10 @@ def _score_outputs(args: argparse.Namespace, inputs: Sequence[object]):
                     Output("--csv", args.csv, stdout=True)], inputs=inputs)
 
 
-def _write_scores(outputs, result: dict, csv_rows, table, quiet: bool) -> None:
+def _write_scores(outputs: Outputs, result: dict, csv_rows: Callable[[dict], Rows],
+                  table: Callable[[dict], tuple[list[str], list[list[str]]]],
+                  quiet: bool) -> None:
+    """The results as JSON, CSV and a table, each where its option says."""
     from renderer.core.output import table_text
 
     outputs.json("--json", result)
@@ -323,7 +334,7 @@ def main_distort(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from renderer.core.output import Output, Outputs, json_text, write_stdout
+        from renderer.core.output import Output, check_outputs, json_text, write_stdout
         from renderer.core.params import ParamError
         from renderer.distortions import distort, preset_lines
         from renderer.distortions.registry import OPERATIONS
@@ -334,8 +345,8 @@ def main_distort(argv: Sequence[str] | None = None) -> int:
             return 0
         if not args.model or not args.output:
             raise UsageError("give a MODEL and -o OUTDIR (or --list-presets)")
-        Outputs([Output("-o", args.output, folder=True, replaces=True)],
-                inputs=input_files(args.model, args.texture))
+        check_outputs([Output("-o", args.output, folder=True, replaces=True)],
+                      inputs=input_files(args.model, args.texture))
         parameters = {}
         for operation in OPERATIONS:
             for param in (operation.strength, *(s.param for s in operation.settings)):
@@ -387,11 +398,11 @@ def main_study(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from renderer.core.output import Output, Outputs
+        from renderer.core.output import Output, check_outputs
         from renderer.study import format_summary, run_study
 
         # run_study checks every job's outputs against the manifest and the files it names.
-        Outputs([Output("-o", args.output, folder=True)])
+        check_outputs([Output("-o", args.output, folder=True)])
         workers = None
         if args.workers is not None:
             try:
@@ -458,16 +469,14 @@ def main_experiment(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from pathlib import Path
-
-        from renderer.core.output import Output, Outputs
+        from renderer.core.output import Output, check_outputs
         from renderer.experiment import export, serve
         from renderer.experiment.export import EXPORTS
 
         exports = tuple(Path(args.export) / name for name in EXPORTS) if args.export else ()
-        Outputs([Output("--db", args.db),
-                 Output("--export", args.export, folder=True, files=exports)],
-                inputs=[args.experiment, *([args.db] if args.export and args.db else [])])
+        check_outputs([Output("--db", args.db),
+                       Output("--export", args.export, folder=True, files=exports)],
+                      inputs=[args.experiment, *([args.db] if args.export and args.db else [])])
         if args.export:
             for path in export(args.experiment, args.db, args.export):
                 print(path)
@@ -526,10 +535,10 @@ def main_analyze(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from renderer.analysis import analyze
-        from renderer.core.output import Output, Outputs
+        from renderer.core.output import Output, check_outputs
 
-        Outputs([Output("-o", args.output, folder=True, replaces=True)],
-                inputs=[p for p in (args.rankings, args.objective, args.judgments) if p])
+        check_outputs([Output("-o", args.output, folder=True, replaces=True)],
+                      inputs=[p for p in (args.rankings, args.objective, args.judgments) if p])
         def integer(flag: str, text: str) -> int:
             try:
                 return int(text)
