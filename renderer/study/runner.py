@@ -438,7 +438,11 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
     if plan.out_dir.exists() and not plan.out_dir.is_dir():
         raise RendererError(f"{plan.out_dir}: output exists and is not a folder")
     check_writable_dir(plan.out_dir)
-    plan.out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        plan.out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RendererError(f"{plan.out_dir}: cannot create the study folder "
+                            f"({exc.strerror})") from None
     with _study_lock(plan.out_dir):
         # No other run works here (the lock), and this one has started no job: every
         # temporary whose writer is gone is a leftover of a killed run.
@@ -483,8 +487,13 @@ def _study_lock(out_dir: Path) -> Iterator[None]:
     import fcntl
 
     path = out_dir / "jobs" / ".lock"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as handle:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path, "w")  # closed by the with below
+    except OSError as exc:  # a full disk, a read-only one: named, not a traceback
+        raise RendererError(f"{path}: cannot create the study's lock ({exc.strerror})") \
+            from None
+    with handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
