@@ -235,6 +235,11 @@ def test_two_options_naming_one_file_or_both_taking_stdout_are_usage_errors(tmp_
     code, _, err = _run(cli.main_distort, [_cube(tmp_path / "m"), "-o", "-", "--quantize", "6"],
                         capsys)
     assert code == 2 and "-o -: this output cannot go to standard output" in _one_line(err)
+    # A clip named like its own sidecar.
+    clip = tmp_path / "clip.json"
+    code, _, err = _run(cli.main_render, [_cube(tmp_path / "m"), "-o", clip, *TINY], capsys)
+    assert code == 2 and f"-o {clip}: would write two files as {clip}" in _one_line(err)
+    assert not clip.exists()
     assert not out.exists() and not (tmp_path / "-").exists()
 
 

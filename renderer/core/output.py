@@ -293,8 +293,10 @@ def check_outputs(outputs: Sequence[Output], inputs: Iterable[str | Path] = ()) 
         for path in (out.targets or (out.path,)):
             target = _Place.of(path)  # type: ignore[arg-type]
             for earlier, other in seen:
-                if earlier.same(target) and other is not out:
-                    raise UsageError(f"{out.named}: is also {other.named}")
+                if earlier.same(target):
+                    # Within one output: a clip named like its own sidecar (-o x.json).
+                    raise UsageError(f"{out.named}: is also {other.named}" if other is not out
+                                     else f"{out.named}: would write two files as {path}")
             seen.append((target, out))
 
 
