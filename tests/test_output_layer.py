@@ -467,3 +467,19 @@ def test_a_really_full_disk_names_the_output(tmp_path, clips):
             f"{PROGS[argv[0]]}: error: {final}: No space left on device"], err
         left = set((tmp_path / f"ls{k}").read_text().split()) - {"fill", "st"}
         assert not left, left  # nothing partial, no temporary
+
+
+def test_a_folder_written_into_may_be_an_input_folder_but_not_hold_a_file_it_replaces(tmp_path):
+    """run-experiment STUDYDIR --export STUDYDIR writes three CSV files into the study
+    folder it reads: allowed, unless one of them is an input."""
+    from renderer.core.errors import UsageError
+    from renderer.core.output import Output, check_outputs
+
+    exports = tuple(tmp_path / name for name in ("judgments.csv", "rankings.csv"))
+    out = Output("--export", tmp_path, folder=True, files=exports)
+    check_outputs([out], inputs=[tmp_path, tmp_path / "experiment.sqlite"])
+    with pytest.raises(UsageError, match=r"--export .*: would overwrite the input .*rankings"):
+        check_outputs([out], inputs=[tmp_path / "rankings.csv"])
+    # Replaced as a whole, the same folder is refused.
+    with pytest.raises(UsageError, match=r"-o .*: is the input"):
+        check_outputs([Output("-o", tmp_path, folder=True, replaces=True)], inputs=[tmp_path])

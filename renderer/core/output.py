@@ -279,7 +279,9 @@ def check_outputs(outputs: Sequence[Output], inputs: Iterable[str | Path] = ()) 
     places = [_Place.of(p) for p in inputs]
     seen: list[tuple[_Place, Output]] = []
     for out in files:
-        if out.given:
+        # A folder written into (not replaced) may be an input folder: only the files it
+        # receives (its targets) matter.
+        if out.given and (out.replaces or not out.folder):
             target = _Place.of(out.path)  # type: ignore[arg-type]
             clash = _clash(target, places, whole=out.folder and out.replaces)
             if clash is not None and target.same(clash):
