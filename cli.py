@@ -474,9 +474,11 @@ def main_experiment(argv: Sequence[str] | None = None) -> int:
         from renderer.experiment.export import EXPORTS
 
         exports = tuple(Path(args.export) / name for name in EXPORTS) if args.export else ()
-        check_outputs([Output("--db", args.db),
-                       Output("--export", args.export, folder=True, files=exports)],
-                      inputs=[args.experiment, *([args.db] if args.export and args.db else [])])
+        # Serving writes the database; exporting reads it and writes the CSV files.
+        outputs = [Output("--export", args.export, folder=True, files=exports)] \
+            if args.export else [Output("--db", args.db)]
+        check_outputs(outputs, inputs=[args.experiment, *([args.db] if args.export and args.db
+                                                          else [])])
         if args.export:
             for path in export(args.experiment, args.db, args.export):
                 print(path)
