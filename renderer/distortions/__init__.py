@@ -11,7 +11,6 @@ table in ``renderer.distortions.registry`` (docs/distortions.md).
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 from renderer.core.atomic import atomic_path, check_writable_dir
 from renderer.core.errors import RendererError, UsageError
 from renderer.core.hashing import file_sha256
+from renderer.core.output import json_text
 from renderer.core.params import ParamError
 from renderer.distortions import presets as _presets
 from renderer.distortions.presets import preset_lines, presets
@@ -36,14 +36,17 @@ RECORD = "distortion.json"
 
 
 def check_parameters(parameters: Mapping[str, Any],
-                     preset: str | Sequence[str] | None = None,
+                     preset: str | Sequence[str] | None = None, *,
+                     settings_need_operation: bool = True,
                      ) -> tuple[dict[str, Any], dict[str, Any], list[str]]:
     """Validate distortion parameters against the registry, before any file is touched.
 
     ``parameters`` maps operation names (``quantize``) to strengths and setting names
     (``smooth_method``) to values; None means not given. Presets (``MODEL:ID``) add their
-    operations; the same operation twice is a usage error. Returns (operations in
-    application order, every setting with its default filled in, preset names).
+    operations; the same operation twice is a usage error, and so is a setting whose
+    operation is not applied (it would change nothing; ``settings_need_operation=False``
+    for a caller whose operations come later, from per-model presets). Returns (operations
+    in application order, every setting with its default filled in, preset names).
     """
     known = set(OPERATIONS.names()) | set(settings())
     unknown = sorted(set(parameters) - known)
@@ -62,6 +65,11 @@ def check_parameters(parameters: Mapping[str, Any],
     for operation in OPERATIONS:
         if operation.name in strengths:
             ops[operation.name] = _checked(operation.strength, strengths[operation.name])
+    for name, (operation, setting) in settings().items():
+        if settings_need_operation and name in given and operation.name not in ops:
+            raise UsageError(f"{setting.param.flag} {given[name]}: a setting of "
+                             f"{operation.strength.flag}, which is not given (it would "
+                             f"change nothing)")
     chosen: dict[str, Any] = {}
     for name, (_, setting) in settings().items():
         value = given.get(name, setting.param.default)
@@ -91,7 +99,7 @@ def input_hash(model: Model) -> dict[str, Any]:
     for material in model.materials:
         if material.texture is not None and Path(material.texture.source).is_file():
             files.append(Path(material.texture.source))
-    files = list({str(f.resolve()): f for f in files}.values())
+    files = list({os.path.realpath(f): f for f in files}.values())
     base = Path(model.source).parent
     per_file = {}
     for f in files:
@@ -121,16 +129,18 @@ def _memory_hash(model: Model) -> str:
     return digest.hexdigest()
 
 
-def _check_out_dir(out_dir: Path, source: Path | None) -> None:
-    """OUTDIR is replaced as a whole, so refuse folders that are not our own output."""
+def _check_out_dir(out_dir: Path, inputs: Sequence[Path]) -> None:
+    """OUTDIR is replaced as a whole, so refuse folders that are not our own output, and
+    folders that hold a file the model pulls in."""
+    from renderer.core.output import refuse_inputs
+
     if out_dir.exists():
         if not out_dir.is_dir():
             raise RendererError(f"{out_dir}: output exists and is not a folder")
         if any(out_dir.iterdir()) and not (out_dir / RECORD).is_file():
             raise UsageError(f"{out_dir}: folder exists and is not a distort-mesh output "
                              f"(no {RECORD}); refusing to replace it")
-        if source is not None and Path(source).resolve().is_relative_to(out_dir.resolve()):
-            raise UsageError(f"{out_dir}: output folder contains the input model {source}")
+    refuse_inputs(f"output folder {out_dir}", [out_dir], inputs)
     parent = out_dir.parent if str(out_dir.parent) else Path(".")
     if parent.exists() and not parent.is_dir():
         raise RendererError(f"{out_dir}: cannot create output folder ({parent} is a file)")
@@ -191,9 +201,11 @@ def distort(
     """
     ops, chosen, preset_names = check_parameters(parameters, preset)
 
+    from renderer.load import input_files
+
     out_dir = Path(out_dir)
-    source_hint = None if isinstance(model_or_path, Model) else Path(model_or_path)
-    _check_out_dir(out_dir, source_hint)
+    _check_out_dir(out_dir, [] if isinstance(model_or_path, Model)
+                   else input_files(model_or_path, texture))
     model = _load(model_or_path, texture, allow_missing_textures)
     source = Path(model.source)
     if not model.meshes or model.face_count == 0:
@@ -203,7 +215,7 @@ def distort(
         raise RendererError(
             f"{source}: --{texture_ops[0]} needs a textured model, but it has no textures")
     if isinstance(model_or_path, Model) and Path(source).exists():
-        _check_out_dir(out_dir, source)
+        _check_out_dir(out_dir, input_files(source))
 
     record: dict[str, Any] = {
         "tool": "distort-mesh",
@@ -247,6 +259,6 @@ def distort(
                             "corresponds_to_input": identity is record_input_model,
                             "textures": _texture_sizes(model, names)}
         record["warnings"] = warnings
-        (tmp / RECORD).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+        (tmp / RECORD).write_text(json_text(record, indent=2), encoding="utf-8")
         os.chmod(tmp, 0o755)
     return record

@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from renderer import __version__
-from renderer.core.atomic import check_writable_dir, remove_stale, write_text_atomic
+from renderer.core.atomic import check_writable_dir, remove_stale
 from renderer.core.errors import RendererError, UsageError
+from renderer.core.output import write_json, write_text
 from renderer.core.parallel import cpu_count
 from renderer.core.progress import Progress
 from renderer.metrics.registry import METRICS, metric_names
@@ -108,6 +109,38 @@ class _LocalExecutor:
             self._pool = None
 
 
+def check_scheduler(address: str) -> None:
+    """UsageError naming --scheduler unless ``address`` is SCHEME://HOST:PORT (or
+    HOST:PORT) of a protocol Dask speaks. Checked before Dask's Client is made: one made
+    from an address it cannot parse waits its close timeout when collected, then prints a
+    traceback."""
+    problem = None
+    try:
+        from distributed.comm import registry
+        from distributed.comm.addressing import parse_address, parse_host_port
+    except ImportError as exc:
+        raise RendererError(f"--scheduler {address}: dask.distributed is not installed "
+                            f"({exc})") from None
+    try:
+        scheme, location = parse_address(address)
+        remote = [name for name in registry.backends if name != "inproc"]
+        if scheme == "inproc":
+            problem = "an in-process address, which no other process can reach"
+        elif scheme not in registry.backends:
+            problem = f"unknown protocol {scheme!r} (Dask speaks {', '.join(remote)})"
+        elif scheme in ("tcp", "tls", "ws", "wss"):
+            host, port = parse_host_port(location)
+            if not host or any(c.isspace() for c in host):
+                problem = "no host name"
+            elif not 0 < int(port) < 65536:
+                problem = f"port {port} is not in 1-65535"
+    except (ValueError, TypeError) as exc:
+        problem = str(exc)
+    if problem is not None:
+        raise UsageError(f"--scheduler {address}: not a scheduler address, expected "
+                         f"tcp://HOST:PORT ({problem})")
+
+
 class _DaskExecutor:
     """Jobs as Dask futures on an existing cluster (shared filesystem assumed)."""
 
@@ -117,20 +150,26 @@ class _DaskExecutor:
         except ImportError as exc:
             raise RendererError(f"--scheduler {address}: dask.distributed is not installed "
                                 f"({exc})") from None
+        # Made in two steps so that a constructor failing half-way can be marked closed:
+        # collected as it is, its __del__ would wait its 40 s close timeout for a
+        # connection that never was, then print a traceback.
+        client = Client.__new__(Client)
         try:
-            self.client = Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise RendererError(f"{address}: cannot reach the Dask scheduler "
+            client.__init__(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
+        except Exception as exc:  # noqa: BLE001 - TLS without a context, UCX absent, ...
+            client.status = "closed"
+            raise RendererError(f"--scheduler {address}: cannot reach the Dask scheduler "
                                 f"({' '.join(str(exc).split()) or type(exc).__name__})") \
                 from None
+        self.client = client
         try:
             # Jobs sent to a scheduler without workers would wait forever, silently.
             self.client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
         except (TimeoutError, OSError) as exc:
             self.client.close()
-            raise RendererError(f"{address}: no Dask worker joined the scheduler within "
-                                f"{WORKER_TIMEOUT} ({type(exc).__name__}); start some with "
-                                f"'dask worker {address} --nthreads 1'") from None
+            raise RendererError(f"--scheduler {address}: no Dask worker joined the scheduler "
+                                f"within {WORKER_TIMEOUT} ({type(exc).__name__}); start some "
+                                f"with 'dask worker {address} --nthreads 1'") from None
         self._run = uuid.uuid4().hex[:8]
         self._submitted: list[Any] = []
 
@@ -351,12 +390,12 @@ def _write_results(plan: Plan, rows: list[dict[str, Any]]) -> tuple[Path, Path]:
     for row in rows:
         writer.writerow({k: ("" if row[k] is None else repr(row[k])
                              if isinstance(row[k], float) else row[k]) for k in names})
-    write_text_atomic(csv_path, buffer.getvalue())
+    write_text(csv_path, buffer.getvalue())
     document = {"tool": "run-study", "version": __version__,
                 "manifest": str(plan.manifest.path), "metrics": list(plan.manifest.metrics),
                 "mesh_metrics": list(plan.manifest.mesh_metrics),
                 "modes": list(plan.manifest.modes), "rows": rows}
-    write_text_atomic(json_path, json.dumps(document, indent=2) + "\n")
+    write_json(json_path, document, indent=2)
     return csv_path, json_path
 
 
@@ -382,8 +421,11 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
     if workers is not None and scheduler is not None:
         raise UsageError("--workers applies to the local pool; a Dask cluster has its own "
                          "workers")
+    if scheduler is not None:
+        check_scheduler(scheduler)
     manifest = load_manifest(manifest_path)
     plan = build_plan(manifest, Path(out_dir))
+    _refuse_inputs(plan, option="-o")
     summary: dict[str, Any] = {"manifest": str(manifest.path), "out_dir": str(plan.out_dir),
                                "dry_run": dry_run,
                                "executor": scheduler or f"local:{workers or cpu_count()}"}
@@ -396,7 +438,11 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
     if plan.out_dir.exists() and not plan.out_dir.is_dir():
         raise RendererError(f"{plan.out_dir}: output exists and is not a folder")
     check_writable_dir(plan.out_dir)
-    plan.out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        plan.out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RendererError(f"{plan.out_dir}: cannot create the study folder "
+                            f"({exc.strerror})") from None
     with _study_lock(plan.out_dir):
         # No other run works here (the lock), and this one has started no job: every
         # temporary whose writer is gone is a leftover of a killed run.
@@ -420,14 +466,34 @@ def run_study(manifest_path: str | Path, out_dir: str | Path, *, scheduler: str 
             "ok": counts["failed"] == 0 and counts["blocked"] == 0}
 
 
+def _refuse_inputs(plan: Plan, option: str) -> None:
+    """No job may write over the manifest or a file a model pulls in (a model kept inside
+    the study folder where a distortion's folder will be replaced, for one)."""
+    from renderer.core.output import refuse_inputs
+    from renderer.load import input_files
+
+    manifest = plan.manifest
+    inputs = [manifest.path, *(f for m in manifest.models for f in input_files(m.path, m.texture))]
+    if manifest.scene is not None and Path(manifest.scene).is_file():
+        inputs.append(Path(manifest.scene))
+    targets = [plan.out_dir / "results.csv", plan.out_dir / "results.json",
+               plan.out_dir / "jobs", *(p for job in plan.jobs.values() for p in job.outputs)]
+    refuse_inputs(f"{option} {plan.out_dir}", targets, inputs)
+
+
 @contextlib.contextmanager
 def _study_lock(out_dir: Path) -> Iterator[None]:
     """One run per study folder: two runs would race on the same outputs and ledger."""
     import fcntl
 
     path = out_dir / "jobs" / ".lock"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as handle:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path, "w")  # closed by the with below
+    except OSError as exc:  # a full disk, a read-only one: named, not a traceback
+        raise RendererError(f"{path}: cannot create the study's lock ({exc.strerror})") \
+            from None
+    with handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
