@@ -512,6 +512,11 @@ def main_experiment(argv: Sequence[str] | None = None) -> int:
                         help="address to listen on (default 127.0.0.1: this machine only; "
                         "0.0.0.0 for every interface)")
     parser.add_argument("--port", default="8080", help="TCP port (default 8080; 0: any free)")
+    parser.add_argument("--allowed-hosts", metavar="NAMES", default="",
+                        help="comma-separated host names the page may be opened under, "
+                        "beside localhost and the --host address (with --host 0.0.0.0 also "
+                        "this machine's names and addresses): e.g. a reverse proxy's name; "
+                        "'*' for any. Other Host headers get 400 (DNS rebinding)")
     parser.add_argument("--export", metavar="DIR",
                         help="write judgments.csv, rankings.csv and observers.csv into DIR "
                         "and exit")
@@ -532,7 +537,8 @@ def main_experiment(argv: Sequence[str] | None = None) -> int:
             port = int(args.port)
         except ValueError:
             raise UsageError(f"--port {args.port}: expected an integer") from None
-        serve(args.experiment, args.db, host=args.host, port=port,
+        hosts = [name for name in args.allowed_hosts.split(",") if name.strip()]
+        serve(args.experiment, args.db, host=args.host, port=port, hosts=hosts,
               announce=lambda line: print(f"{parser.prog}: {line}", flush=True))
         return 0
 

@@ -27,7 +27,11 @@ from renderer.experiment.store import Store
 
 ADMIN = "admin-token-for-the-tests-0123456789"
 PAGE_IDS = ("consent", "start", "video-left", "video-right", "choose-left", "choose-right",
-            "next", "see-original", "close-original", "progress", "done-code")
+            "next", "see-original", "close-original", "progress", "done-code",
+            "small-screen", "break", "break-continue", "feedback", "continue",
+            "practice-note", "fullscreen", "done-redirect")
+# The clips of the fixture last 0.5 s: an observer who watched both to the end.
+WATCHED = {"left": 500, "right": 500}
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +73,7 @@ def register(client: TestClient, **extra) -> str:
 
 def answer(client: TestClient, token: str, trial: int, choice: str = "left", **extra):
     body = {"token": token, "trial": trial, "choice": choice, "response_ms": 1234,
-            "replays": {"left": 1, "right": 0, "reference": 2}, **extra}
+            "replays": {"left": 1, "right": 0, "reference": 2}, "play_ms": WATCHED, **extra}
     return client.post("/api/answer", json=body)
 
 
@@ -137,7 +141,8 @@ def test_new_observer_and_its_validation(client: TestClient, tmp_path: Path) -> 
                                                    "vision": "normal"})
     assert response.status_code == 201
     body = response.json()
-    assert set(body) == {"observer", "token"} and isinstance(body["observer"], int)
+    assert set(body) == {"observer", "token", "resumed"} and isinstance(body["observer"], int)
+    assert body["resumed"] is False
     assert len(body["token"]) >= 32
     assert client.post("/api/observers", json={"consent": True}).json()["observer"] == \
         body["observer"] + 1
@@ -145,6 +150,10 @@ def test_new_observer_and_its_validation(client: TestClient, tmp_path: Path) -> 
         ({}, 422, "consent: required"),
         ({"consent": False}, 422, "consent"),
         ({"consent": "yes"}, 422, "consent"),
+        ({"consent": 1}, 422, "consent"),
+        ({"consent": 1.0}, 422, "consent"),
+        ({"consent": "true"}, 422, "consent"),
+        ({"consent": None}, 422, "consent"),
         ({"consent": True, "age": "31"}, 422, "age"),
         ({"consent": True, "age": 0}, 422, "age"),
         ({"consent": True, "age": 31.5}, 422, "age"),
@@ -172,8 +181,9 @@ def test_a_whole_set_answers_rankings_and_done(client: TestClient, folder: Path,
     token = register(client, age=40)
     trial = client.get("/api/trial", params={"token": token}).json()
     assert trial["done"] is False and trial["trial"] == 1 and trial["set"] == "a-shaded"
-    assert set(trial) == {"done", "set", "trial", "reference", "left", "right", "progress",
-                          "preload"}
+    assert set(trial) == {"done", "kind", "set", "trial", "reference", "left", "right",
+                          "watch_ms", "break", "progress", "preload"}
+    assert trial["kind"] == "main" and trial["break"] is False
     assert trial["progress"] == {"answered": 0, "estimated_total": 3}
     assert {trial["left"]["id"], trial["right"]["id"]} == {"Q2", "J2"}   # the level-4s (2)
     assert all(url.startswith("clips/") for url in
@@ -239,7 +249,7 @@ def test_repeated_answer_is_idempotent_and_others_conflict(folder: Path,
 def test_answer_validation_and_bad_tokens(client: TestClient) -> None:
     token = register(client)
     good = {"token": token, "trial": 1, "choice": "left", "response_ms": 10,
-            "replays": {"left": 0, "right": 0, "reference": 0}}
+            "replays": {"left": 0, "right": 0, "reference": 0}, "play_ms": WATCHED}
     bad = [
         ({"choice": "middle"}, "choice"),
         ({"response_ms": -1}, "response_ms"),
@@ -406,7 +416,10 @@ def test_exports_feed_the_analysis(folder: Path, tmp_path: Path) -> None:
 
     judgments, header = read("judgments.csv")
     assert header == ("observer,set,model,mode,trial,left,right,choice,winner,response_ms,"
-                      "replays_left,replays_right,replays_reference,answered_at")
+                      "replays_left,replays_right,replays_reference,answered_at,"
+                      "kind,catch_correct,play_ms_left,play_ms_right,fullscreen,"
+                      "focus_losses,displayed_w,displayed_h,"
+                      "displayed_device_w,displayed_device_h,downscaled,break_ms")
     assert [int(j["trial"]) for j in judgments if j["observer"] == "1"] == \
         list(range(1, 1 + sum(j["observer"] == "1" for j in judgments)))
     for j in judgments:
@@ -416,6 +429,9 @@ def test_exports_feed_the_analysis(folder: Path, tmp_path: Path) -> None:
         assert j["answered_at"].endswith("Z") and "T" in j["answered_at"]
         assert (j["model"], j["mode"]) == {"a-shaded": ("a", "shaded"),
                                            "b-albedo": ("b", "albedo")}[j["set"]]
+        assert (j["kind"], j["catch_correct"]) == ("main", "")
+        assert (j["play_ms_left"], j["play_ms_right"]) == ("500", "500")
+        assert j["displayed_w"] == j["fullscreen"] == j["downscaled"] == j["break_ms"] == ""
     rankings, header = read("rankings.csv")
     assert header == "observer,set,model,mode,stimulus,rank,type,level"
     by_set = {}

@@ -252,8 +252,8 @@ def test_exports_of_a_study_experiment_feed_the_analysis(study: Path, tmp_path: 
             choice = "left" if pair[0] == better else "right"
             trial = client.post("/api/answer", json={
                 "token": token, "trial": trial["trial"], "choice": choice,
-                "response_ms": 2000, "replays": {"left": 0, "right": 0,
-                                                 "reference": 0}}).json()
+                "response_ms": 2000, "replays": {"left": 0, "right": 0, "reference": 0},
+                "play_ms": trial["watch_ms"]}).json()
     write_exports(store, tmp_path / "exports")
     store.close()
     result = analyze(tmp_path / "exports" / "rankings.csv", study / "results.csv",

@@ -255,14 +255,23 @@ def read_objective(path: str | Path, problems: list[str]) -> Objective:
 
 def read_judgments(path: str | Path, sets: list[RankedSet], problems: list[str]
                    ) -> list[Judgment]:
-    """judgments.csv of run-experiment; rows naming an unknown observer, set or stimulus are
-    reported and left out."""
+    """judgments.csv of run-experiment: its main trials; rows naming an unknown observer,
+    set, stimulus or kind are reported and left out."""
     path = Path(path)
     _, rows = _open_csv(path, JUDGMENT_COLUMNS, "judgments")
     by_name = {s.name: s for s in sets}
     result = []
     for line, row in rows:
         where = f"{path.name}:{line}"
+        # Practice and catch trials (run-experiment's kind column; an export without it
+        # has main trials only) are no comparisons of the ranked stimuli.
+        kind = row.get("kind", "") or "main"
+        if kind in ("practice", "catch"):
+            continue
+        if kind != "main":
+            problems.append(f"{where}: kind '{kind}' is not main, practice or catch; "
+                            "judgment not analysed")
+            continue
         ranked = by_name.get(row["set"])
         if ranked is None:
             problems.append(f"{where}: set '{row['set']}' has no rankings; judgment not "

@@ -16,8 +16,9 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from types import FrameType
+from typing import Any
 
 # prctl(2) option: the signal the kernel sends this process when its parent exits.
 _PR_SET_PDEATHSIG = 1
@@ -39,15 +40,17 @@ class Terminated(KeyboardInterrupt):
 
 
 _raised = False
+_raised_signum: int | None = None
 
 
 def _raise_once(signum: int, frame: FrameType | None) -> None:
     # A second signal while the first one's cleanup runs would cut that cleanup short.
     # (Switching to SIG_IGN here instead makes Python report a signal already on its way
     # as "ignored due to race condition".)
-    global _raised
+    global _raised, _raised_signum
     if not _raised:
         _raised = True
+        _raised_signum = signum
         exit_by_deadline()
         raise Terminated(signum)
 
@@ -95,8 +98,9 @@ def terminate_as_interrupt() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    global _raised
+    global _raised, _raised_signum
     _raised = False
+    _raised_signum = None
     previous = {}
     for signum in (signal.SIGTERM, signal.SIGHUP):
         if signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN:
@@ -132,3 +136,49 @@ def _watch_parent(parent_pid: int, signum: int) -> None:
     while os.getppid() == parent_pid:
         time.sleep(0.5)
     os.kill(os.getpid(), signum)
+
+
+class StopRequests:
+    """Termination signals recorded instead of raised, for code that must not be
+    interrupted at an arbitrary point: a server handing its socket to an event loop.
+
+    An exception raised by a signal handler can land anywhere: in a ``__del__`` or a
+    callback from C, where Python prints it and carries on (so the signal is lost and the
+    process keeps running), or between a coroutine's creation and its first step (which
+    then is "never awaited"). Within this context SIGTERM, SIGINT and SIGHUP only record
+    the signal and call the ``on_stop`` callbacks (e.g. telling a server to shut down);
+    ``check()`` raises ``Terminated`` (or KeyboardInterrupt for SIGINT) at the points the
+    caller chooses. A termination signal already raised in this process before (by
+    ``terminate_as_interrupt``) counts as received.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = _raised_signum if _raised else None
+        self.on_stop: list[Callable[[], None]] = []
+        self._previous: dict[int, Any] = {}
+
+    def _record(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is None:
+            self.signum = signum
+        for callback in self.on_stop:
+            callback()
+
+    def __enter__(self) -> StopRequests:
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+                if signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN:
+                    continue
+                self._previous[signum] = signal.signal(signum, self._record)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+    def check(self) -> None:
+        """Raise now if a termination signal has come."""
+        if self.signum is None:
+            return
+        if self.signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Terminated(self.signum)

@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
-from renderer.core.errors import UsageError
+from renderer.core.errors import RendererError, UsageError
 from renderer.core.toml_lines import TomlLines, parse_toml
 from renderer.distortions.presets import TYPE_OF_OPERATION, stimulus_type_level
 from renderer.distortions.registry import OPERATIONS
@@ -23,12 +25,30 @@ from renderer.experiment.sorting import SORTS, Stimulus, make_sorter
 
 AUTO_SORT = "auto"
 STUDY_FILTERS = ("models", "modes", "distortions")
+# The keys of an experiment run outside the lab: training, checks, the screen, hand-off.
+PROTOCOL_KEYS = {"practice_trials", "catch_trials", "watch", "fullscreen", "min_viewport",
+                 "break_every", "capture_params", "completion_url", "one_participation_per"}
 TOP_KEYS = {"title", "instructions", "sets_per_observer", "completion_code", "from_study",
-            "sort", *STUDY_FILTERS, "set"}
+            "sort", *STUDY_FILTERS, "set", *PROTOCOL_KEYS}
 SET_KEYS = {"name", "model", "mode", "reference", "sort", "stimulus"}
 STIMULUS_KEYS = {"id", "path", "type", "level"}
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]{0,63}$")
 CODE_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+PARAM_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
+# The stimulus id of the reference clip when it is shown as one side of a pair (practice
+# and catch trials); a set using them may not have a stimulus of that name.
+REFERENCE = "reference"
+MAX_EXTRA_TRIALS = 100
+# Room the observer's page needs around the two clips, in CSS pixels: the page's margins,
+# the gap and frames of the two sides, and the rows of controls (the question, the buttons
+# under each clip, Next, the progress bar). The browser test checks the page against it:
+# at exactly the default min_viewport both clips are shown at their size, controls visible.
+PAGE_EXTRA_W = 80
+PAGE_EXTRA_H = 240
+# A full-HD window: a default min_viewport larger than this refuses most screens.
+COMMON_VIEWPORT = (1920, 1080)
+# Codecs every current browser decodes in <video>.
+BROWSER_CODECS = {"h264", "vp8", "vp9", "av1"}
 # Containers every current browser plays (with H.264 or VP9/AV1 inside).
 PLAYABLE = {".mp4": "video/mp4", ".m4v": "video/mp4", ".webm": "video/webm",
             ".mov": "video/mp4"}
@@ -43,11 +63,37 @@ class ExperimentError(UsageError):
 
 
 @dataclass(frozen=True)
+class ClipInfo:
+    """What the server knows of a clip from probing it at start."""
+
+    width: int
+    height: int
+    duration: float          # seconds
+    fps: float | None
+
+    def watch_ms(self, watch: str | float) -> int:
+        """Milliseconds of this clip an observer must have seen before choosing.
+
+        ``"full"``: up to the start of the last frame (what the browser's played range
+        reaches when the clip ends, less one frame for the container's rounding);
+        ``"none"``: 0; seconds: that much, or the full clip if it is shorter.
+        """
+        if watch == "none":
+            return 0
+        frame = 1.0 / self.fps if self.fps else 0.0
+        full = max(0, math.floor((self.duration - frame) * 1000))
+        if watch == "full":
+            return full
+        return min(full, math.floor(float(watch) * 1000))
+
+
+@dataclass(frozen=True)
 class StimulusEntry:
     id: str
     path: Path
     type: str | None = None
     level: int | None = None
+    clip: ClipInfo | None = None
 
 
 @dataclass(frozen=True)
@@ -58,9 +104,25 @@ class ExperimentSet:
     reference: Path
     sort: str
     stimuli: tuple[StimulusEntry, ...]
+    reference_clip: ClipInfo | None = None
 
     def sorter_stimuli(self) -> list[Stimulus]:
         return [Stimulus(s.id, s.type, s.level) for s in self.stimuli]
+
+    def strongest(self) -> tuple[str, ...]:
+        """The stimuli with the highest level of the set (level 1 = weakest; run-study
+        sets are levelled by the distortion registry's direction): the known-answer side
+        of practice and catch trials. Empty when no stimulus has a level."""
+        levels = [s.level for s in self.stimuli if s.level is not None]
+        if not levels:
+            return ()
+        return tuple(s.id for s in self.stimuli if s.level == max(levels))
+
+    def clip(self, stimulus: str) -> ClipInfo | None:
+        """The probed clip of a stimulus id, or of the reference (``REFERENCE``)."""
+        if stimulus == REFERENCE:
+            return self.reference_clip
+        return next((s.clip for s in self.stimuli if s.id == stimulus), None)
 
     def definition(self) -> dict[str, Any]:
         """What stored answers depend on: replaying them needs exactly these (clip paths
@@ -82,6 +144,15 @@ class Experiment:
     completion_code: str | None
     sets: tuple[ExperimentSet, ...]
     warnings: tuple[str, ...] = field(default=())
+    practice_trials: int = 0
+    catch_trials: int = 0                    # per set
+    watch: str | float = "full"              # "full", "none" or seconds
+    fullscreen: bool = False
+    min_viewport: tuple[int, int] = (0, 0)   # CSS pixels
+    break_every: int | None = None
+    capture_params: tuple[str, ...] = ()
+    completion_url: str | None = None        # with {code} for the completion code
+    one_participation_per: str | None = None
 
     def set(self, name: str) -> ExperimentSet:
         for s in self.sets:
@@ -105,6 +176,7 @@ class _Parser:
         self.path = path
         self.loc = TomlLines(text)
         self.warnings: list[str] = []
+        self.clips: dict[Path, ClipInfo] = {}
 
     def fail(self, message: str, table: str = "", index: int = 0,
              key: str | None = None) -> ExperimentError:
@@ -149,7 +221,27 @@ class _Parser:
         if path.suffix.lower() not in PLAYABLE:
             self.warnings.append(f"{path}: browsers may not play {path.suffix or 'this'} "
                                  f"files (use H.264 in .mp4, run-study's default)")
+        self.probe(path, table, index, key, where)
         return path
+
+    def probe(self, path: Path, table: str, index: int, key: str, where: str) -> ClipInfo:
+        """Every clip is opened and its first frame decoded at start, so an empty file or
+        a text file named .mp4 is refused here, not found out in an observer's browser."""
+        if path in self.clips:
+            return self.clips[path]
+        from renderer.io.decode import playable
+
+        try:
+            info = playable(path)
+        except RendererError as exc:
+            raise self.fail(f"{key} of {where}: {exc}", table, index, key) from None
+        if info.codec not in BROWSER_CODECS:
+            self.warnings.append(f"{path}: browsers may not play {info.codec} video (use "
+                                 f"H.264, run-study's default)")
+        assert info.duration is not None
+        clip = ClipInfo(info.width, info.height, float(info.duration), info.fps)
+        self.clips[path] = clip
+        return clip
 
     def sort(self, value: Any, table: str, index: int, where: str) -> str:
         if value is None:
@@ -197,7 +289,7 @@ class _Parser:
                                          {s.id for s in stimuli}))
         return ExperimentSet(name, model, mode, reference,
                              self.checked_sort(sort, stimuli, "set", index, where),
-                             tuple(stimuli))
+                             tuple(stimuli), self.clips[reference])
 
     def stimulus(self, data: dict[str, Any], index: int, set_where: str,
                  seen: set[str]) -> StimulusEntry:
@@ -228,7 +320,7 @@ class _Parser:
             raise self.fail(f"{where} gives {'level' if kind is None else 'type'} without "
                             f"{'type' if kind is None else 'level'}", table, index,
                             "level" if kind is None else "type")
-        return StimulusEntry(sid, path, kind, level)
+        return StimulusEntry(sid, path, kind, level, self.clips[path])
 
     # --- sets from a run-study folder ---
 
@@ -284,12 +376,13 @@ class _Parser:
             for row in group:
                 stimuli.append(StimulusEntry(row["distortion"],
                                              self.study_clip(folder, row["distorted"], name)))
-            stimuli = _study_types(folder, model, stimuli)
+            stimuli = [StimulusEntry(s.id, s.path, s.type, s.level, self.clips[s.path])
+                       for s in _study_types(folder, model, stimuli)]
             chosen = auto_sort(stimuli) if sort == AUTO_SORT else sort
             sets.append(ExperimentSet(name, model, mode, reference,
                                       self.checked_sort(chosen, stimuli, "", 0,
                                                         f"from_study set {name!r}"),
-                                      tuple(stimuli)))
+                                      tuple(stimuli), self.clips[reference]))
         if not sets:
             raise self.fail(f"from_study: {results} has no model x mode with two or more "
                             f"rendered stimuli", "", 0, "from_study")
@@ -301,6 +394,7 @@ class _Parser:
         if not path.is_file():
             raise self.fail(f"from_study set {set_name!r}: {path} not found", "", 0,
                             "from_study")
+        self.probe(path, "", 0, "from_study", f"set {set_name!r}")
         return path
 
 
@@ -414,8 +508,123 @@ def parse_experiment(text: str, path: str | Path = "experiment.toml") -> Experim
         raise parser.fail(f"sets_per_observer must be an integer from 1 to the number of "
                           f"sets ({len(sets)}), not {per_observer!r}", "", 0,
                           "sets_per_observer")
+    protocol = _protocol(parser, data, sets)
     return Experiment(path, title, instructions, per_observer, code, tuple(sets),
-                      tuple(parser.warnings))
+                      tuple(parser.warnings), **protocol)
+
+
+def _count(parser: _Parser, data: dict[str, Any], key: str, low: int, high: int,
+           default: int | None) -> int | None:
+    value = data.get(key, default)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise parser.fail(f"{key} must be an integer from {low} to {high}, not {value!r}",
+                          "", 0, key)
+    return value
+
+
+def default_min_viewport(sets: list[ExperimentSet]) -> tuple[int, int]:
+    """Room for the two largest clips side by side at their size, with the controls."""
+    clips = [s.clip for x in sets for s in x.stimuli if s.clip is not None]
+    width = max((c.width for c in clips), default=0)
+    height = max((c.height for c in clips), default=0)
+    return 2 * width + PAGE_EXTRA_W, height + PAGE_EXTRA_H
+
+
+def _protocol(parser: _Parser, data: dict[str, Any],
+              sets: list[ExperimentSet]) -> dict[str, Any]:
+    """The keys for experiments outside the lab, checked; see docs/experiment.md."""
+    out: dict[str, Any] = {
+        "practice_trials": _count(parser, data, "practice_trials", 0, MAX_EXTRA_TRIALS, 0),
+        "catch_trials": _count(parser, data, "catch_trials", 0, MAX_EXTRA_TRIALS, 0),
+        "break_every": _count(parser, data, "break_every", 1, 10_000, None),
+    }
+    for key in ("practice_trials", "catch_trials"):
+        if not out[key]:
+            continue
+        for s in sets:
+            if not s.strongest():
+                raise parser.fail(f"{key} needs the strongest distortion of every set, and "
+                                  f"no stimulus of set {s.name!r} has a level (give its "
+                                  f"stimuli type and level, 1 = weakest)", "", 0, key)
+            if any(x.id == REFERENCE for x in s.stimuli):
+                raise parser.fail(f"{key} shows the reference as a stimulus named "
+                                  f"{REFERENCE!r}; set {s.name!r} has a stimulus of that "
+                                  f"name: rename it", "", 0, key)
+    watch = data.get("watch", "full")
+    if watch not in ("full", "none") and (
+            isinstance(watch, bool) or not isinstance(watch, (int, float))
+            or not 0 < watch <= 3600):
+        raise parser.fail(f'watch must be "full", "none" or seconds (0-3600], not '
+                          f"{watch!r}", "", 0, "watch")
+    out["watch"] = watch if isinstance(watch, str) else float(watch)
+    fullscreen = data.get("fullscreen", False)
+    if not isinstance(fullscreen, bool):
+        raise parser.fail(f"fullscreen must be true or false, not {fullscreen!r}", "", 0,
+                          "fullscreen")
+    out["fullscreen"] = fullscreen
+    viewport = data.get("min_viewport")
+    if viewport is None:
+        out["min_viewport"] = default_min_viewport(sets)
+        if out["min_viewport"][0] > COMMON_VIEWPORT[0] or \
+                out["min_viewport"][1] > COMMON_VIEWPORT[1]:
+            w, h = out["min_viewport"]
+            parser.warnings.append(
+                f"both clips at their size need a {w}x{h} window (the default "
+                f"min_viewport), larger than most screens; set min_viewport = [W, H] to "
+                f"show them smaller (judgments.csv records the displayed size)")
+    else:
+        if not isinstance(viewport, list) or len(viewport) != 2 or not all(
+                isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 20_000
+                for v in viewport):
+            raise parser.fail(f"min_viewport must be [width, height] in CSS pixels, two "
+                              f"integers from 0 to 20000, not {viewport!r}", "", 0,
+                              "min_viewport")
+        out["min_viewport"] = (viewport[0], viewport[1])
+    params = data.get("capture_params", [])
+    if not isinstance(params, list) or not all(isinstance(p, str) for p in params):
+        raise parser.fail("capture_params must be a list of URL parameter names", "", 0,
+                          "capture_params")
+    from renderer.experiment.export import OBSERVER_COLUMNS
+
+    for name in params:
+        if not PARAM_RE.match(name):
+            raise parser.fail(f"capture_params: {name!r} must be 1-64 letters, digits or _ "
+                              f"starting with a letter", "", 0, "capture_params")
+        if name in OBSERVER_COLUMNS:
+            raise parser.fail(f"capture_params: {name!r} is a column of observers.csv "
+                              f"already", "", 0, "capture_params")
+    if len(set(params)) != len(params):
+        raise parser.fail("capture_params names a parameter twice", "", 0, "capture_params")
+    out["capture_params"] = tuple(params)
+    url = data.get("completion_url")
+    if url is not None:
+        out["completion_url"] = _completion_url(parser, url)
+    once = data.get("one_participation_per")
+    if once is not None:
+        if not isinstance(once, str) or once not in params:
+            raise parser.fail(f"one_participation_per must be one of capture_params "
+                              f"({', '.join(params) or 'none given'}), not {once!r}", "", 0,
+                              "one_participation_per")
+        out["one_participation_per"] = once
+    return out
+
+
+def _completion_url(parser: _Parser, url: Any) -> str:
+    def bad(why: str) -> ExperimentError:
+        return parser.fail(f"completion_url {url!r}: {why}", "", 0, "completion_url")
+
+    if not isinstance(url, str):
+        raise bad("must be a string")
+    parts = urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.netloc:
+        raise bad("must be an http:// or https:// address")
+    if any(ord(c) < 33 or ord(c) > 126 for c in url):
+        raise bad("must not contain spaces or non-ASCII characters (percent-encode them)")
+    if re.sub(r"\{code\}", "", url).count("{") or re.sub(r"\{code\}", "", url).count("}"):
+        raise bad("the only placeholder is {code}")
+    return url
 
 
 def load_experiment(path: str | Path) -> Experiment:

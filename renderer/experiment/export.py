@@ -1,19 +1,23 @@
 """The experiment's exports: the inputs of the analysis (CSV, one row per record).
 
 - ``judgments.csv``: every answer, in the order given (``trial`` counts an observer's
-  answers over all their sets, 1 = first);
+  answers over all their sets, practice and catch trials included, 1 = first), with its
+  ``kind`` (main, practice, catch), the play times and how the trial was displayed;
 - ``rankings.csv``: each finished observer x set ranking, rank 1 = best quality, with the
-  stimulus's type and level;
-- ``observers.csv``: consent, the optional demographics, progress and completion code.
+  stimulus's type and level (main trials only: practice and catch answers never enter it);
+- ``observers.csv``: consent, the optional demographics, progress, completion code, the
+  display at sign-up and the captured URL parameters.
 
 Model and mode come from the set definitions stored in the database, so an export never
-depends on the experiment file still describing past sets.
+depends on the experiment file still describing past sets; so do the captured parameters'
+columns (every name stored, the experiment's capture_params first).
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +26,18 @@ from renderer.experiment.store import Store
 
 JUDGMENT_COLUMNS = ("observer", "set", "model", "mode", "trial", "left", "right", "choice",
                     "winner", "response_ms", "replays_left", "replays_right",
-                    "replays_reference", "answered_at")
+                    "replays_reference", "answered_at",
+                    "kind", "catch_correct", "play_ms_left", "play_ms_right", "fullscreen",
+                    "focus_losses", "displayed_w", "displayed_h",
+                    # beyond those: the size in device pixels, whether that is smaller
+                    # than the clips' own, and the pause taken before the trial
+                    "displayed_device_w", "displayed_device_h", "downscaled", "break_ms")
 # The issue's columns, then the stimulus's type and level as the experiment knew them
 # (empty when unknown), which the analysis reads before guessing from the name.
 RANKING_COLUMNS = ("observer", "set", "model", "mode", "stimulus", "rank", "type", "level")
 OBSERVER_COLUMNS = ("observer", "consent", "age", "vision", "created_at", "sets_assigned",
-                    "sets_finished", "finished_at", "code")
+                    "sets_finished", "finished_at", "code", "screen_w", "screen_h", "dpr",
+                    "viewport_w", "viewport_h", "user_agent")
 EXPORTS = ("judgments.csv", "rankings.csv", "observers.csv")
 
 
@@ -44,10 +54,9 @@ def _with_set(store: Store, rows: list[Any]) -> list[dict[str, Any]]:
 
 
 def judgments(store: Store) -> list[dict[str, Any]]:
+    rest = ", ".join(c for c in JUDGMENT_COLUMNS if c not in ("set", "model", "mode"))
     return _with_set(store, store.rows(
-        "SELECT observer, set_name AS \"set\", trial, left, right, choice, winner, "
-        "response_ms, replays_left, replays_right, replays_reference, answered_at "
-        "FROM judgments ORDER BY observer, trial"))
+        f"SELECT set_name AS \"set\", {rest} FROM judgments ORDER BY observer, trial"))
 
 
 def rankings(store: Store) -> list[dict[str, Any]]:
@@ -64,10 +73,26 @@ def rankings(store: Store) -> list[dict[str, Any]]:
 def observers(store: Store) -> list[dict[str, Any]]:
     rows = store.rows(
         "SELECT o.id AS observer, o.consent, o.age, o.vision, o.created_at, o.finished_at, "
-        "o.code, COUNT(a.set_name) AS sets_assigned, COUNT(a.finished_at) AS sets_finished "
-        "FROM observers o LEFT JOIN assignments a ON a.observer = o.id "
+        "o.code, o.screen_w, o.screen_h, o.dpr, o.viewport_w, o.viewport_h, o.user_agent, "
+        "o.params, COUNT(a.set_name) AS sets_assigned, COUNT(a.finished_at) AS "
+        "sets_finished FROM observers o LEFT JOIN assignments a ON a.observer = o.id "
         "GROUP BY o.id ORDER BY o.id")
-    return [dict(r) for r in rows]
+    out = []
+    for row in rows:
+        record = dict(row)
+        params = json.loads(record.pop("params") or "{}")
+        # A captured parameter never overwrites a column of its own (refused at start).
+        record.update({k: v for k, v in params.items() if k not in OBSERVER_COLUMNS})
+        out.append(record)
+    return out
+
+
+def param_columns(store: Store, rows: list[dict[str, Any]]) -> tuple[str, ...]:
+    """The captured parameters' columns: the experiment's capture_params, then any other
+    name stored by an earlier run, alphabetically."""
+    names = list(store.experiment.capture_params)
+    stored = {k for row in rows for k in row if k not in OBSERVER_COLUMNS}
+    return (*names, *sorted(stored - set(names)))
 
 
 def csv_text(columns: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
@@ -87,7 +112,8 @@ def export_text(store: Store, name: str) -> str:
     if name == "rankings.csv":
         return csv_text(RANKING_COLUMNS, rankings(store))
     if name == "observers.csv":
-        return csv_text(OBSERVER_COLUMNS, observers(store))
+        rows = observers(store)
+        return csv_text((*OBSERVER_COLUMNS, *param_columns(store, rows)), rows)
     raise KeyError(name)
 
 

@@ -52,7 +52,7 @@ class Stimulus:
     level: int | None = None
 
 
-class _Random:
+class Draws:
     """Uniform draws from ``random.Random(seed).random()`` only: its sequence for a given
     seed is guaranteed across Python versions, unlike ``shuffle`` or ``randrange``, and a
     stored experiment must replay identically after an upgrade."""
@@ -99,7 +99,7 @@ class Sorter:
         self.seed = int(seed)
         self.comparisons = 0
         self.history: list[str] = []       # the winners recorded, in order
-        self._rng = _Random(self.seed)
+        self._rng = Draws(self.seed)
         self._algorithm = self._run()
         self._pair: Pair | None = None
         self._ranking: list[str] | None = None

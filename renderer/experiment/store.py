@@ -1,10 +1,11 @@
 """The experiment's storage: SQLite in WAL mode, one transaction per answer.
 
-Nothing but the answers is state. An observer's sorter is rebuilt from their stored
-answers on every request (sorters are deterministic given the observer's seed), so a
-reload, a second server process or a restart after a crash all continue from exactly the
-same trial, and an answer the server acknowledged has been committed to disk first
-(``synchronous=FULL``: durable across a power cut too, not only a killed process).
+Nothing but the answers is state. An observer's next trial (practice, catch or the
+sorter's: renderer.experiment.plan) is derived from their seed and stored answers on every
+request (sorters are deterministic given the observer's seed), so a reload, a second
+server process or a restart after a crash all continue from exactly the same trial, and an
+answer the server acknowledged has been committed to disk first (``synchronous=FULL``:
+durable across a power cut too, not only a killed process).
 """
 
 from __future__ import annotations
@@ -14,18 +15,19 @@ import json
 import secrets
 import sqlite3
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 from renderer.core.errors import RendererError
-from renderer.experiment.config import Experiment, ExperimentSet
+from renderer.experiment.config import REFERENCE, Experiment, ExperimentSet
+from renderer.experiment.plan import SetProgress, Trial, catch_slots, practice_trial
 from renderer.experiment.sorting import Sorter, make_sorter, replay
 
-SCHEMA_VERSION = "1"
+SCHEMA_VERSION = "2"
 # An observer with no answer for this long has left: their set is open to others again.
 ABANDONED_AFTER = timedelta(minutes=30)
 SCHEMA = """
@@ -44,7 +46,14 @@ CREATE TABLE IF NOT EXISTS observers (
     age INTEGER,
     vision TEXT,
     created_at TEXT NOT NULL,
-    finished_at TEXT
+    finished_at TEXT,
+    screen_w INTEGER,
+    screen_h INTEGER,
+    dpr REAL,
+    viewport_w INTEGER,
+    viewport_h INTEGER,
+    user_agent TEXT,
+    params TEXT
 );
 CREATE TABLE IF NOT EXISTS assignments (
     observer INTEGER NOT NULL REFERENCES observers(id),
@@ -69,6 +78,18 @@ CREATE TABLE IF NOT EXISTS judgments (
     replays_right INTEGER NOT NULL,
     replays_reference INTEGER NOT NULL,
     answered_at TEXT NOT NULL,
+    kind TEXT NOT NULL DEFAULT 'main' CHECK (kind IN ('main', 'practice', 'catch')),
+    catch_correct INTEGER,
+    play_ms_left INTEGER,
+    play_ms_right INTEGER,
+    fullscreen INTEGER,
+    focus_losses INTEGER,
+    displayed_w INTEGER,
+    displayed_h INTEGER,
+    displayed_device_w INTEGER,
+    displayed_device_h INTEGER,
+    downscaled INTEGER,
+    break_ms INTEGER,
     PRIMARY KEY (observer, trial)
 ) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS rankings (
@@ -79,6 +100,29 @@ CREATE TABLE IF NOT EXISTS rankings (
     PRIMARY KEY (observer, set_name, stimulus)
 ) WITHOUT ROWID;
 """
+# Schema 1 (before practice, catch trials and the display record) gains these columns, in
+# this order, which is also their order in a new database.
+ADDED_IN_2 = {
+    "observers": ["screen_w INTEGER", "screen_h INTEGER", "dpr REAL", "viewport_w INTEGER",
+                  "viewport_h INTEGER", "user_agent TEXT", "params TEXT"],
+    "judgments": ["kind TEXT NOT NULL DEFAULT 'main' CHECK (kind IN ('main', 'practice', "
+                  "'catch'))", "catch_correct INTEGER", "play_ms_left INTEGER",
+                  "play_ms_right INTEGER", "fullscreen INTEGER", "focus_losses INTEGER",
+                  "displayed_w INTEGER", "displayed_h INTEGER", "displayed_device_w INTEGER",
+                  "displayed_device_h INTEGER", "downscaled INTEGER", "break_ms INTEGER"],
+}
+JUDGMENT_FIELDS = ("observer", "trial", "set_name", "left", "right", "choice", "winner",
+                   "response_ms", "replays_left", "replays_right", "replays_reference",
+                   "answered_at", "kind", "catch_correct", "play_ms_left", "play_ms_right",
+                   "fullscreen", "focus_losses", "displayed_w", "displayed_h",
+                   "displayed_device_w", "displayed_device_h", "downscaled", "break_ms")
+# What the page reports with an answer beside the choice (all optional in the API).
+ANSWER_DETAILS = ("play_ms_left", "play_ms_right", "fullscreen", "focus_losses",
+                  "displayed_w", "displayed_h", "displayed_device_w", "displayed_device_h",
+                  "break_ms")
+DISPLAY_FIELDS = ("screen_w", "screen_h", "dpr", "viewport_w", "viewport_h", "user_agent")
+# (set, kind, left, right, winner) of each stored answer, in trial order.
+Answer = tuple[str, str, str, str, str]
 
 
 class Conflict(RendererError):
@@ -102,6 +146,13 @@ class ObserverState:
     set: ExperimentSet | None = None  # None when done
     sorter: Sorter | None = None
     later: int = 0                    # expected answers in sets not assigned yet
+    current: Trial | None = None      # the trial to show (None when done)
+    progress: SetProgress | None = None
+    break_before: bool = False        # a pause page comes before the current trial
+    seed: int = 0
+    answers: list[Answer] = field(default_factory=list)
+    assignments: list[tuple[str, bool]] = field(default_factory=list)  # (set, finished)
+    feedback: dict[str, Any] | None = None   # of the practice trial just answered
 
     @property
     def done(self) -> bool:
@@ -129,6 +180,14 @@ def token_hash(token: str) -> str:
 def set_seed(observer_seed: int, set_name: str) -> int:
     digest = hashlib.sha256(f"{observer_seed}:{set_name}".encode()).digest()
     return int.from_bytes(digest[:8], "big")
+
+
+def feedback(trial: Trial, winner: str) -> dict[str, Any] | None:
+    """What a practice answer tells the observer: right or not, and the reference's side."""
+    if trial.kind != "practice":
+        return None
+    return {"correct": winner == REFERENCE,
+            "reference": "left" if trial.left == REFERENCE else "right"}
 
 
 class Store:
@@ -233,6 +292,12 @@ class Store:
             version = conn.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
             if version is None:
                 conn.execute("INSERT INTO meta VALUES ('schema', ?)", (SCHEMA_VERSION,))
+            elif version[0] == "1":
+                # A database of the previous version: its judgments are all main trials.
+                for table, columns in ADDED_IN_2.items():
+                    for column in columns:
+                        conn.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
+                conn.execute("UPDATE meta SET value=? WHERE key='schema'", (SCHEMA_VERSION,))
             elif version[0] != SCHEMA_VERSION:
                 raise RendererError(f"{self.path}: database schema {version[0]}, this version "
                                     f"reads schema {SCHEMA_VERSION}")
@@ -264,21 +329,41 @@ class Store:
     # --- observers ---
 
     def create_observer(self, consent: bool, age: int | None = None,
-                        vision: str | None = None) -> tuple[int, str]:
+                        vision: str | None = None, display: dict[str, Any] | None = None,
+                        params: dict[str, str] | None = None) -> tuple[int, str, bool]:
+        """A new observer, or, when ``one_participation_per`` names a parameter and an
+        observer signed up with the same value before, that observer again (resumed where
+        they left, under a new token: only hashes are kept, so the first token cannot be
+        handed out again). Returns (observer, token, resumed)."""
         token = secrets.token_urlsafe(24)
         seed = secrets.randbits(62)
         code = self.experiment.completion_code or secrets.token_hex(5).upper()
+        display = display or {}
+        params = {k: v for k, v in (params or {}).items() if v is not None}
+        once = self.experiment.one_participation_per
         with self._write() as conn:
+            if once is not None and params.get(once) is not None:
+                # The name is checked against PARAM_RE when the file is read: safe to quote.
+                earlier = conn.execute(
+                    f"SELECT id FROM observers WHERE json_extract(params, '$.\"{once}\"') = ? "
+                    "ORDER BY id LIMIT 1", (params[once],)).fetchone()
+                if earlier is not None:
+                    conn.execute("UPDATE observers SET token_sha256=? WHERE id=?",
+                                 (token_hash(token), earlier[0]))
+                    return int(earlier[0]), token, True
             cursor = conn.execute(
                 "INSERT INTO observers (token_sha256, seed, code, consent, age, vision, "
-                "created_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (token_hash(token), seed, code, int(consent), age, vision, now()))
+                "created_at, screen_w, screen_h, dpr, viewport_w, viewport_h, user_agent, "
+                "params) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (token_hash(token), seed, code, int(consent), age, vision, now(),
+                 *(display.get(k) for k in DISPLAY_FIELDS),
+                 json.dumps(params, sort_keys=True) if params else None))
             observer = int(cursor.lastrowid or 0)
             self._assign_next(conn, observer)
-        return observer, token
+        return observer, token, False
 
     def _observer(self, conn: sqlite3.Connection, token: str) -> sqlite3.Row:
-        row = conn.execute("SELECT * FROM observers WHERE token_sha256=?",
+        row = conn.execute("SELECT id, seed, code FROM observers WHERE token_sha256=?",
                            (token_hash(token),)).fetchone()
         if row is None:
             raise UnknownObserver("unknown observer token")
@@ -319,104 +404,191 @@ class Store:
 
     def _state(self, conn: sqlite3.Connection, row: sqlite3.Row) -> ObserverState:
         observer = int(row["id"])
-        answered = conn.execute("SELECT COUNT(*) FROM judgments WHERE observer=?",
-                                (observer,)).fetchone()[0]
-        assignments = conn.execute(
+        answers: list[Answer] = [tuple(r) for r in conn.execute(  # type: ignore[misc]
+            "SELECT set_name, kind, left, right, winner FROM judgments WHERE observer=? "
+            "ORDER BY trial", (observer,))]
+        assignments = [(a[0], a[1] is not None) for a in conn.execute(
             "SELECT set_name, finished_at FROM assignments WHERE observer=? ORDER BY position",
-            (observer,)).fetchall()
-        current = next((a["set_name"] for a in assignments if a["finished_at"] is None), None)
+            (observer,))]
+        return self._derive(observer, int(row["seed"]), row["code"], answers, assignments)
+
+    def _derive(self, observer: int, seed: int, code: str, answers: list[Answer],
+                assignments: list[tuple[str, bool]]) -> ObserverState:
+        """The observer's state from their seed, answers and assignments alone."""
+        answered = len(answers)
+        current = next((name for name, finished in assignments if not finished), None)
         if current is None:
-            return ObserverState(observer, row["code"], answered, answered)
+            return ObserverState(observer, code, answered, answered, seed=seed,
+                                 answers=answers, assignments=assignments)
         exp_set = self._sets.get(current)
         if exp_set is None:   # pragma: no cover - refused at start (_check_sets)
             raise RendererError(f"set {current!r} is not in the experiment")
-        answers = [(j["left"], j["right"], j["winner"]) for j in conn.execute(
-            "SELECT left, right, winner FROM judgments WHERE observer=? AND set_name=? "
-            "ORDER BY trial", (observer, current))]
-        sorter = replay(exp_set.sort, exp_set.sorter_stimuli(),
-                        set_seed(int(row["seed"]), current), answers)
-        state = ObserverState(observer, row["code"], answered, 0, exp_set, sorter)
-        state.later = self._later_estimate({a["set_name"] for a in assignments})
-        state.estimated_total = answered + sorter.estimated_total() - sorter.comparisons + \
-            state.later
+        main = [(left, right, winner) for name, kind, left, right, winner in answers
+                if name == current and kind == "main"]
+        catch_done = sum(1 for name, kind, *_ in answers if name == current and
+                         kind == "catch")
+        sorter = replay(exp_set.sort, exp_set.sorter_stimuli(), set_seed(seed, current), main)
+        total = self.experiment.catch_trials
+        progress = SetProgress(seed, exp_set, sorter, catch_done, total,
+                               catch_slots(seed, exp_set, total, self._fresh_estimate[current]))
+        practised = sum(1 for _, kind, *_ in answers if kind == "practice")
+        # Practice comes before anything else, never in the middle of a set (should
+        # practice_trials grow between two runs).
+        practising = practised < self.experiment.practice_trials and answered == practised
+        trial = practice_trial(seed, exp_set, practised) if practising \
+            else progress.next_trial()
+        state = ObserverState(observer, code, answered, 0, exp_set, sorter, current=trial,
+                              progress=progress, seed=seed, answers=answers,
+                              assignments=assignments)
+        state.later = self._later_estimate({name for name, _ in assignments})
+        to_practise = self.experiment.practice_trials - practised if practising else 0
+        state.estimated_total = answered + to_practise + progress.remaining() + state.later
+        every = self.experiment.break_every
+        judged = answered - practised
+        state.break_before = bool(every) and not practising and judged > 0 and \
+            judged % every == 0
         return state
+
+    def following(self, state: ObserverState, winner: str) -> Trial | None:
+        """The trial that comes after the current one if the observer chooses ``winner``
+        (to preload its clips); None when it lies in a set not assigned yet."""
+        trial = state.current
+        assert trial is not None
+        answers = [*state.answers, (trial.set.name, trial.kind, trial.left, trial.right,
+                                    winner)]
+        return self._derive(state.observer, state.seed, state.code, answers,
+                            state.assignments).current
 
     def _later_estimate(self, had: set[str]) -> int:
         """Expected answers in the sets still to be assigned: the mean expected count of the
-        sets the observer can still get, times how many they will get."""
+        sets the observer can still get, plus their catch trials, times how many they will
+        get."""
         later = self.experiment.sets_per_observer - len(had)
         pool = [self._fresh_estimate[n] for n in self._sets if n not in had]
-        return round(later * sum(pool) / len(pool)) if later > 0 and pool else 0
+        if later <= 0 or not pool:
+            return 0
+        return round(later * (sum(pool) / len(pool) + self.experiment.catch_trials))
 
     def state(self, token: str) -> ObserverState:
         with self._read() as conn:
-            return self._state(conn, self._observer(conn, token))
+            state = self._state(conn, self._observer(conn, token))
+        if not state.done and state.current is None:
+            # A set complete but not closed: possible only if catch_trials shrank between
+            # two runs while the observer was at the set's end. Close it now.
+            with self._write() as conn:
+                fresh = self._state(conn, self._observer(conn, token))
+                if not fresh.done and fresh.current is None:
+                    self._close_set(conn, fresh)
+            with self._read() as conn:
+                state = self._state(conn, self._observer(conn, token))
+        return state
+
+    def _close_set(self, conn: sqlite3.Connection, state: ObserverState) -> None:
+        """The set is complete: its ranking, its end, and the next set or the end."""
+        assert state.sorter is not None and state.set is not None
+        conn.executemany(
+            "INSERT INTO rankings VALUES (?, ?, ?, ?)",
+            [(state.observer, state.set.name, stimulus, rank)
+             for rank, stimulus in enumerate(state.sorter.ranking(), start=1)])
+        conn.execute("UPDATE assignments SET finished_at=? WHERE observer=? AND set_name=?",
+                     (now(), state.observer, state.set.name))
+        if not self._assign_next(conn, state.observer):
+            conn.execute("UPDATE observers SET finished_at=? WHERE id=?",
+                         (now(), state.observer))
 
     def answer(self, token: str, trial: int, choice: str, response_ms: int,
-               replays: dict[str, int]) -> ObserverState:
+               replays: dict[str, int], details: dict[str, Any] | None = None, *,
+               check: Callable[[ObserverState], None] | None = None) -> ObserverState:
         """Record the answer to ``trial`` and return the observer's new state.
 
         Answering the trial just answered again changes nothing and returns the same state
         (a client retrying after a lost response); any other trial but the current one
-        raises Conflict.
+        raises Conflict. ``check(state)`` may refuse the answer to the current trial
+        (raising) before anything is written; ``details`` are the ANSWER_DETAILS the page
+        measured.
 
-        The sorter is rebuilt from a read snapshot, outside the write lock; the write
+        The state is rebuilt from a read snapshot, outside the write lock; the write
         transaction then only checks that the observer's answers are still those it saw
         (else it starts over: two requests of one observer raced) and inserts: a single
         INSERT ... WHERE statement (its own transaction), or, for the answer that ends a
         set, one transaction with the ranking and the next assignment. So the serialised
         part of an answer is little more than SQLite's durable commit.
         """
+        details = details or {}
         while True:
             state = self.state(token)
             if trial == state.answered and trial >= 1:
+                state.feedback = self._last_feedback(state)
                 return state
             if state.done or trial != state.trial:
                 what = "the observer has finished" if state.done else \
                     f"the current trial is {state.trial}"
                 raise Conflict(f"trial {trial} is not the current one ({what})",
                                None if state.done else state.trial)
-            assert state.sorter is not None and state.set is not None
-            pair = state.sorter.next_pair()
-            assert pair is not None
-            left, right = pair
-            winner = left if choice == "left" else right
-            state.sorter.record(winner)
-            finished = state.sorter.done
-            record = (state.observer, trial, state.set.name, left, right, choice, winner,
-                      response_ms, replays["left"], replays["right"], replays["reference"],
-                      now())
+            spec = state.current
+            assert spec is not None and state.set is not None and state.progress is not None
+            if check is not None:
+                check(state)
+            winner = spec.left if choice == "left" else spec.right
+            correct = spec.correct(winner)
+            if spec.kind != "practice":
+                state.progress.record(spec, winner)
+            finished = spec.kind != "practice" and state.progress.complete
+            values = {
+                "observer": state.observer, "trial": trial, "set_name": state.set.name,
+                "left": spec.left, "right": spec.right, "choice": choice, "winner": winner,
+                "response_ms": response_ms, "replays_left": replays["left"],
+                "replays_right": replays["right"], "replays_reference": replays["reference"],
+                "answered_at": now(), "kind": spec.kind,
+                "catch_correct": int(correct) if spec.kind == "catch" else None,
+                "downscaled": self._downscaled(spec, details),
+                **{k: details.get(k) for k in ANSWER_DETAILS}}
+            record = tuple(values[k] for k in JUDGMENT_FIELDS)
+            marks = ", ".join("?" * len(JUDGMENT_FIELDS))
+            columns = ", ".join(JUDGMENT_FIELDS)
             if not finished:
                 # One statement, so one implicit transaction: inserted only if the
-                # observer's answers are still the ones the sorter was rebuilt from.
+                # observer's answers are still the ones the state was derived from.
                 with self._write_lock:
                     inserted = self._conn().execute(
-                        "INSERT INTO judgments SELECT ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ? "
+                        f"INSERT INTO judgments ({columns}) SELECT {marks} "
                         "WHERE (SELECT COUNT(*) FROM judgments WHERE observer = ?) = ?",
                         (*record, state.observer, state.answered)).rowcount
                 if inserted != 1:
                     continue
-                state.answered += 1
-                state.estimated_total = state.answered + state.sorter.estimated_total() - \
-                    state.sorter.comparisons + state.later
-                return state
+                answers = [*state.answers, (state.set.name, spec.kind, spec.left, spec.right,
+                                            winner)]
+                after = self._derive(state.observer, state.seed, state.code, answers,
+                                     state.assignments)
+                after.feedback = feedback(spec, winner)
+                return after
             with self._write() as conn:
                 stored = conn.execute("SELECT COUNT(*) FROM judgments WHERE observer=?",
                                       (state.observer,)).fetchone()[0]
                 if stored != state.answered:
                     continue
-                conn.execute("INSERT INTO judgments VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                             record)
-                conn.executemany(
-                    "INSERT INTO rankings VALUES (?, ?, ?, ?)",
-                    [(state.observer, state.set.name, stimulus, rank)
-                     for rank, stimulus in enumerate(state.sorter.ranking(), start=1)])
-                conn.execute("UPDATE assignments SET finished_at=? WHERE observer=? AND "
-                             "set_name=?", (now(), state.observer, state.set.name))
-                if not self._assign_next(conn, state.observer):
-                    conn.execute("UPDATE observers SET finished_at=? WHERE id=?",
-                                 (now(), state.observer))
-            return self.state(token)       # the next set, or the end
+                conn.execute(f"INSERT INTO judgments ({columns}) VALUES ({marks})", record)
+                self._close_set(conn, state)
+            after = self.state(token)       # the next set, or the end
+            after.feedback = feedback(spec, winner)
+            return after
+
+    @staticmethod
+    def _downscaled(trial: Trial, details: dict[str, Any]) -> int | None:
+        """1 when the clips were shown on fewer device pixels than they have (the page
+        reports the smaller of the two clips' displayed sizes), 0 when not, None unknown."""
+        width, height = details.get("displayed_device_w"), details.get("displayed_device_h")
+        clips = [trial.set.clip(s) for s in (trial.left, trial.right)]
+        if width is None or height is None or any(c is None for c in clips):
+            return None
+        return int(width < max(c.width for c in clips if c) or
+                   height < max(c.height for c in clips if c))
+
+    def _last_feedback(self, state: ObserverState) -> dict[str, Any] | None:
+        if not state.answers or state.answers[-1][1] != "practice":
+            return None
+        name, kind, left, right, winner = state.answers[-1]
+        return feedback(Trial(kind, self._sets[name], left, right), winner)
 
     # --- reading for the admin page and the exports ---
 

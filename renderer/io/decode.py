@@ -157,6 +157,32 @@ def probe(path: Path | str, *, count_frames: bool = False) -> VideoInfo:
                          duration, _MATRICES.get(int(ctx.colorspace), "ITU601"), full)
 
 
+def playable(path: Path | str) -> VideoInfo:
+    """``probe`` plus the first frame decoded: a clip a player can start, with its duration.
+
+    A file that opens but holds no decodable frame (a truncated or mislabelled file) fails
+    here rather than in an observer's browser. The duration is the header's, or, without
+    one, the packets counted at the stream's rate; a clip without either fails.
+    """
+    path = Path(path)
+    info = probe(path)
+    if info.duration is None or info.duration <= 0:
+        counted = probe(path, count_frames=True)
+        if not counted.frames or not counted.fps:
+            raise RendererError(f"{path}: cannot tell the video's duration")
+        info = VideoInfo(**{**info.__dict__, "frames": counted.frames,
+                            "duration": counted.frames / counted.fps})
+    with _open(path) as container:
+        stream = container.streams.video[0]
+        try:
+            frame = next(container.decode(stream), None)
+        except av.FFmpegError as exc:
+            raise RendererError(f"{path}: not a playable video ({_reason(exc)})") from None
+    if frame is None:
+        raise RendererError(f"{path}: not a playable video (no frame decodes)")
+    return info
+
+
 def iter_frames(path: Path | str, kind: str = "y", *, info: VideoInfo | None = None,
                 threads: int | None = None,
                 encode_as: VideoInfo | None = None) -> Iterator[np.ndarray]:
