@@ -161,9 +161,9 @@ _studies: dict[tuple[int, int], Path] = {}
 
 def tiny_study(root: Path) -> Path:
     """A real run-study output of a textured sphere (2 modes x 6 distortions, ~6 s), made
-    once per test session. EXPERIMENT_SCREENSHOT (a PNG path, see the browser test) renders
-    it at 960x540 so that the documentation's screenshot shows a realistic page."""
-    size = (960, 540) if os.environ.get("EXPERIMENT_SCREENSHOT") else (320, 180)
+    once per test session. EXPERIMENT_SCREENSHOTS (a folder, see the browser test) renders
+    it at 960x540 so that the documentation's screenshots show a realistic page."""
+    size = (960, 540) if os.environ.get("EXPERIMENT_SCREENSHOTS") else (320, 180)
     if size not in _studies:
         from _distort_fixtures import write_sphere
 

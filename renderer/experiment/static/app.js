@@ -1,14 +1,17 @@
 // The observer's page: consent, the reference, then one paired comparison per trial.
 // Plain JavaScript, no build step. The server decides every pair; this page only shows
-// them, measures the response and sends the answer (see docs/experiment.md).
+// them, measures the response and how the trial was displayed, and sends the answer
+// (see docs/experiment.md).
 "use strict";
 
 (() => {
   const $ = (id) => document.getElementById(id);
   const TOKEN_KEY = "mesh-turntable-observer:" + location.pathname;
-  const SECTIONS = ["loading", "welcome", "trial", "done", "error"];
+  const SECTIONS = ["loading", "welcome", "break", "trial", "done", "error"];
   const SIDES = ["left", "right"];
+  const REDIRECT_AFTER_MS = 3000;   // the completion code stays readable before leaving
 
+  let about = null;            // GET api/experiment
   let token = localStorage.getItem(TOKEN_KEY);
   let trial = null;            // the current trial as the server sent it
   let choice = null;           // "left" | "right" | null
@@ -18,9 +21,15 @@
   let pairReady = false;
   let pairStarted = false;
   let resumeAfterOverlay = [];
+  let resumeAfterSmall = [];
   let currentSet = null;
   let sending = false;
   let pendingAnswer = null;    // resent by "Try again" after a network failure
+  let afterFeedback = null;    // the server's next trial, shown once feedback is read
+  let breakMs = null;          // time on the pause page before this trial
+  let breakStartedAt = null;
+  let breakTakenFor = null;    // the trial number the last break preceded
+  let record = null;           // how the current trial is displayed (see newRecord)
   const clips = new Map();     // url -> { objectUrl: string | null } (preloaded clips)
 
   class HttpError extends Error {
@@ -52,6 +61,94 @@
       : error instanceof TypeError ? "The server cannot be reached." : `Sorry: ${error.message}.`;
     closeOriginal(false);
     show("error");
+  }
+
+  // --- the window: refused while smaller than min_viewport ---
+
+  function tooSmall() {
+    if (!about) return false;
+    const [w, h] = about.min_viewport;
+    return innerWidth < w || innerHeight < h;
+  }
+
+  function checkViewport() {
+    const small = tooSmall();
+    const was = document.body.classList.contains("too-small");
+    if (about) {
+      $("small-screen-needed").textContent = `${about.min_viewport[0]}\u00a0×\u00a0${about.min_viewport[1]}`;
+      $("small-screen-current").textContent = `${innerWidth}\u00a0×\u00a0${innerHeight}`;
+    }
+    if (small === was) return;
+    document.body.classList.toggle("too-small", small);
+    $("small-screen").hidden = !small;
+    const videos = [...SIDES.map((s) => $("video-" + s)), $("video-original")];
+    if (small) {
+      resumeAfterSmall = videos.filter((v) => !v.paused && !v.ended);
+      for (const v of resumeAfterSmall) v.pause();
+    } else {
+      for (const v of resumeAfterSmall) v.play().catch(() => {});
+      resumeAfterSmall = [];
+      startPair();
+    }
+  }
+
+  // --- the display record of a trial ---
+
+  function attending() {
+    return document.visibilityState === "visible" && document.hasFocus();
+  }
+
+  function newRecord() {
+    return { css: null, device: null, fullscreen: document.fullscreenElement !== null,
+             focusLosses: 0, attending: attending() };
+  }
+
+  function displayedSize(video) {
+    // The picture inside the element (object-fit: contain), in CSS pixels.
+    if (!video.videoWidth || !video.clientWidth) return null;
+    const scale = Math.min(video.clientWidth / video.videoWidth,
+                           video.clientHeight / video.videoHeight);
+    return [video.videoWidth * scale, video.videoHeight * scale];
+  }
+
+  function measure() {
+    // The smallest size either clip has been shown at during the trial.
+    if (!record || !trial || $("trial").hidden || tooSmall()) return;
+    for (const side of SIDES) {
+      const size = displayedSize($("video-" + side));
+      if (!size) continue;
+      const device = size.map((v) => v * devicePixelRatio);
+      if (!record.css || size[0] < record.css[0]) { record.css = size; record.device = device; }
+    }
+  }
+
+  function attentionChanged() {
+    if (!record) return;
+    const now = attending();
+    if (record.attending && !now) record.focusLosses += 1;
+    record.attending = now;
+  }
+
+  function displayRecord() {
+    measure();
+    if (!record || !record.css) return undefined;
+    return {
+      displayed_w: Math.round(record.css[0]), displayed_h: Math.round(record.css[1]),
+      displayed_device_w: Math.round(record.device[0]),
+      displayed_device_h: Math.round(record.device[1]),
+      fullscreen: record.fullscreen && document.fullscreenElement !== null,
+      focus_losses: record.focusLosses,
+    };
+  }
+
+  function askFullscreen() {
+    const root = document.documentElement;
+    if (document.fullscreenElement || !root.requestFullscreen) return;
+    root.requestFullscreen().catch(() => {});
+  }
+
+  function showFullscreenButton() {
+    $("fullscreen").hidden = !(about && about.fullscreen) || document.fullscreenElement !== null;
   }
 
   // --- clips: preloaded one trial ahead into memory, played from there ---
@@ -105,6 +202,28 @@
     if (promise) promise.catch(() => {});
   }
 
+  function playedMs(video) {
+    // The media time seen: the union of the ranges played (a replay adds nothing new).
+    let total = 0;
+    for (let i = 0; i < video.played.length; i += 1) {
+      total += video.played.end(i) - video.played.start(i);
+    }
+    return Math.floor(total * 1000);
+  }
+
+  // --- watch before choosing ---
+
+  function watched() {
+    if (!trial) return false;
+    return SIDES.every((side) => playedMs($("video-" + side)) >= trial.watch_ms[side]);
+  }
+
+  function updateLock() {
+    const locked = !trial || !watched();
+    for (const side of SIDES) $("choose-" + side).disabled = locked || afterFeedback !== null;
+    $("watch-note").hidden = !locked || !trial;
+  }
+
   // --- the reference overlay ---
 
   function originalOpen() { return !$("original").hidden; }
@@ -124,7 +243,7 @@
       load(reference, trial.reference);
     }
     $("original").hidden = false;
-    ready(reference).then(() => { if (originalOpen()) play(reference); });
+    ready(reference).then(() => { if (originalOpen() && !tooSmall()) play(reference); });
     $("close-original").focus();
   }
 
@@ -141,6 +260,7 @@
   // --- trials ---
 
   function setChoice(side) {
+    if (side !== null && (!watched() || afterFeedback !== null)) return;
     choice = side;
     for (const s of SIDES) {
       $("choose-" + s).setAttribute("aria-pressed", String(s === side));
@@ -150,13 +270,29 @@
   }
 
   function startPair() {
-    if (!pairReady || pairStarted || originalOpen()) return;
+    if (!pairReady || pairStarted || originalOpen() || tooSmall()) return;
     pairStarted = true;
     for (const side of SIDES) play($("video-" + side));
     startedAt = performance.now();
+    measure();
+  }
+
+  function showBreak(next) {
+    breakTakenFor = next.trial;
+    breakStartedAt = performance.now();
+    trial = null;
+    for (const side of SIDES) $("video-" + side).pause();
+    show("break");
+    $("break-continue").focus();
+    $("break-continue").onclick = () => {
+      breakMs = Math.round(performance.now() - breakStartedAt);
+      showTrial(next);
+    };
   }
 
   function showTrial(next) {
+    if (next.break && breakTakenFor !== next.trial) { showBreak(next); return; }
+    if (!next.break) breakMs = null;
     const newSet = next.set !== currentSet;
     trial = next;
     currentSet = next.set;
@@ -164,7 +300,13 @@
     pairReady = false;
     pairStarted = false;
     startedAt = null;
+    afterFeedback = null;
+    $("feedback").hidden = true;
+    $("actions").hidden = false;
+    for (const side of SIDES) $("side-" + side).classList.remove("reference-side", "wrong");
+    $("practice-note").hidden = next.kind !== "practice";
     setChoice(null);
+    updateLock();
     const progress = $("progress");
     progress.max = Math.max(next.progress.estimated_total, 1);
     progress.value = next.progress.answered;
@@ -181,6 +323,8 @@
     preload(next.reference);
     for (const url of next.preload || []) preload(url);
     show("trial");
+    showFullscreenButton();
+    record = newRecord();
     shownAt = performance.now();
     const shown = trial;
     Promise.all(videos.map(ready)).then(() => {
@@ -192,8 +336,35 @@
     if (newSet) openOriginal(false);
   }
 
+  function showFeedback(feedback, next) {
+    // Practice: the reference's side is framed, the observer's choice judged, then Continue.
+    afterFeedback = next;
+    updateLock();
+    $("next").disabled = true;
+    $("side-" + feedback.reference).classList.add("reference-side");
+    if (!feedback.correct && choice) $("side-" + choice).classList.add("wrong");
+    $("feedback-text").textContent = feedback.correct
+      ? `Right: the ${feedback.reference} video was the reference itself, the most similar there can be.`
+      : `Not this time: the ${feedback.reference} video was the reference itself; the other one was strongly distorted.`;
+    $("actions").hidden = true;
+    $("feedback").hidden = false;
+    $("continue").focus();
+  }
+
+  function continueAfterFeedback() {
+    if (afterFeedback === null) return;
+    const next = afterFeedback;
+    afterFeedback = null;
+    handle(next);
+  }
+
   function handle(data) {
     pendingAnswer = null;
+    if (data.feedback && trial) {
+      const { feedback, ...next } = data;
+      showFeedback(feedback, next);
+      return;
+    }
     if (data.done) {
       trial = null;
       closeOriginal(false);
@@ -201,6 +372,11 @@
       keepOnly(new Set());
       $("done-code").textContent = data.code;
       show("done");
+      if (data.redirect) {
+        $("done-link").href = data.redirect;
+        $("done-redirect").hidden = false;
+        setTimeout(() => location.assign(data.redirect), REDIRECT_AFTER_MS);
+      }
       return;
     }
     showTrial(data);
@@ -223,18 +399,23 @@
       }
     } finally {
       sending = false;
-      $("next").disabled = choice === null;
+      $("next").disabled = choice === null || afterFeedback !== null;
     }
   }
 
   function next() {
-    if (!trial || choice === null || sending || originalOpen()) return;
+    if (!trial || choice === null || sending || originalOpen() || afterFeedback !== null) return;
     const since = startedAt === null ? shownAt : startedAt;
-    send({
+    const answer = {
       token, trial: trial.trial, choice,
       response_ms: Math.max(0, Math.round(performance.now() - since)),
       replays: { ...replays },
-    });
+      play_ms: { left: playedMs($("video-left")), right: playedMs($("video-right")) },
+    };
+    const display = displayRecord();
+    if (display) answer.display = display;
+    if (trial.break && breakMs !== null) answer.break_ms = breakMs;
+    send(answer);
   }
 
   function replay(side) {
@@ -260,14 +441,34 @@
     show("welcome");
   }
 
+  function signUpDisplay() {
+    return {
+      screen_w: screen.width, screen_h: screen.height, dpr: devicePixelRatio,
+      viewport_w: innerWidth, viewport_h: innerHeight, user_agent: navigator.userAgent,
+    };
+  }
+
+  function capturedParams() {
+    const query = new URLSearchParams(location.search);
+    const params = {};
+    for (const name of about.capture_params) {
+      if (query.has(name)) params[name] = query.get(name);
+    }
+    return params;
+  }
+
   async function start(event) {
     event.preventDefault();
     if (!$("consent").checked) return;
+    // Full screen needs a user gesture: this click is the first one.
+    if (about.fullscreen) askFullscreen();
     $("start").disabled = true;
-    const body = { consent: true };
+    const body = { consent: true, display: signUpDisplay() };
     const age = parseInt($("age").value, 10);
     if (Number.isInteger(age)) body.age = age;
     if ($("vision").value) body.vision = $("vision").value;
+    const params = capturedParams();
+    if (Object.keys(params).length) body.params = params;
     try {
       const created = await api("POST", "api/observers", body);
       token = created.token;
@@ -287,14 +488,27 @@
     for (const side of SIDES) {
       $("choose-" + side).addEventListener("click", () => setChoice(side));
       $("replay-" + side).addEventListener("click", () => replay(side));
+      const video = $("video-" + side);
+      for (const type of ["timeupdate", "ended", "seeked"]) video.addEventListener(type, updateLock);
+      video.addEventListener("playing", measure);
     }
     $("next").addEventListener("click", next);
+    $("continue").addEventListener("click", continueAfterFeedback);
     $("see-original").addEventListener("click", () => openOriginal(true));
     $("close-original").addEventListener("click", () => closeOriginal());
     $("replay-original").addEventListener("click", () => {
       replays.reference += 1;
       play($("video-original"));
     });
+    $("fullscreen").addEventListener("click", askFullscreen);
+    document.addEventListener("fullscreenchange", () => {
+      if (record && document.fullscreenElement === null) record.fullscreen = false;
+      showFullscreenButton();
+    });
+    window.addEventListener("resize", () => { checkViewport(); measure(); });
+    window.addEventListener("blur", attentionChanged);
+    window.addEventListener("focus", attentionChanged);
+    document.addEventListener("visibilitychange", attentionChanged);
     $("new-observer").addEventListener("click", () => {
       // One lab computer, one participant after another: forget the finished one.
       forget();
@@ -312,11 +526,22 @@
       if (pendingAnswer) send(pendingAnswer); else if (token) refresh(); else show("welcome");
     });
     document.addEventListener("keydown", (event) => {
+      if (tooSmall()) return;
       if (originalOpen()) {
         if (event.key === "Escape") { event.preventDefault(); closeOriginal(); }
         return;
       }
-      if ($("trial").hidden || event.altKey || event.ctrlKey || event.metaKey) return;
+      if (event.altKey || event.ctrlKey || event.metaKey) return;
+      if (!$("break").hidden && event.key === "Enter") {
+        event.preventDefault();
+        $("break-continue").click();
+        return;
+      }
+      if ($("trial").hidden) return;
+      if (afterFeedback !== null) {
+        if (event.key === "Enter") { event.preventDefault(); continueAfterFeedback(); }
+        return;
+      }
       if (event.key === "ArrowLeft") { event.preventDefault(); setChoice("left"); }
       else if (event.key === "ArrowRight") { event.preventDefault(); setChoice("right"); }
       else if (event.key === "Enter") { event.preventDefault(); next(); }
@@ -327,15 +552,19 @@
     wire();
     $("start").disabled = !$("consent").checked;   // a reload may keep the box ticked
     try {
-      const about = await api("GET", "api/experiment");
+      about = await api("GET", "api/experiment");
       document.title = about.title;
       $("title").textContent = about.title;
       // Rendered by the server from the experiment file's Markdown, raw HTML escaped.
       $("instructions").innerHTML = about.instructions_html;
+      $("watch-note").textContent = about.watch === "full"
+        ? "Watch both videos to the end to choose."
+        : `Watch both videos for ${about.watch} s to choose.`;
     } catch (error) {
       fail(error);
       return;
     }
+    checkViewport();
     if (token) await refresh(); else show("welcome");
   }
 
