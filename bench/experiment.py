@@ -143,7 +143,9 @@ def observe_ours(url: str, seed: int) -> list[float]:
     latencies = []
     while not trial["done"]:
         body = {"token": token, "trial": trial["trial"], "choice": rng.choice(["left", "right"]),
-                "response_ms": 1000, "replays": {"left": 0, "right": 0, "reference": 0}}
+                "response_ms": 1000, "replays": {"left": 0, "right": 0, "reference": 0},
+                # Both clips seen as long as the watch rule asks (the default: in full).
+                "play_ms": trial["watch_ms"]}
         begin = time.perf_counter()
         trial = request(conn, "POST", "/api/answer", body)
         latencies.append(time.perf_counter() - begin)

@@ -122,6 +122,29 @@ def test_health_page_and_static(client: TestClient) -> None:
     assert "default-src 'self'" in headers["content-security-policy"]
 
 
+def test_only_the_allowed_host_names_are_answered(folder: Path, tmp_path: Path) -> None:
+    experiment = load_experiment(folder / "one.toml")
+    store = Store(tmp_path / "db.sqlite", experiment)
+    app = create_app(experiment, store, ADMIN, allowed_hosts={"127.0.0.1", "localhost",
+                                                               "::1", "Lab-PC.local"})
+    for base, status in (("http://127.0.0.1:8080", 200), ("http://localhost", 200),
+                         ("http://[::1]:8080", 200), ("http://lab-pc.local:80", 200),
+                         ("http://attacker.example", 400), ("http://127.0.0.2:8080", 400),
+                         ("http://localhost.attacker.example", 400)):
+        client = TestClient(app, base_url=base, raise_server_exceptions=False)
+        for path in ("/", "/api/observers"):
+            response = client.get(path) if path == "/" else \
+                client.post(path, json={"consent": True})
+            assert response.status_code in ((status,) if status == 400 else (200, 201)), \
+                (base, path, response.status_code)
+            if status == 400:
+                assert "is not served here" in response.json()["error"]
+                assert response.headers["x-frame-options"] == "DENY"
+    # A DNS-rebinding page never signed anyone up.
+    assert db_rows(tmp_path / "db.sqlite", "SELECT COUNT(*) FROM observers")[0][0] == 4
+    store.close()
+
+
 def test_instructions_markdown_escapes_raw_html(folder: Path, tmp_path: Path) -> None:
     text = (folder / "one.toml").read_text().replace(
         'instructions = "Pick the **closer** one."',
@@ -171,6 +194,21 @@ def test_new_observer_and_its_validation(client: TestClient, tmp_path: Path) -> 
     response = client.post("/api/observers", content=b"x" * 20000,
                            headers={"content-type": "application/json"})
     assert response.status_code == 413 and response.headers["x-frame-options"] == "DENY"
+
+    def chunks(size: int):
+        yield b'{"consent": true, "age": 31, "pad": "'
+        for _ in range(size // 1000):
+            yield b"x" * 1000
+        yield b'"}'
+
+    # Sent chunked (no Content-Length): over 16 KiB is 413 too, whatever the JSON says.
+    response = client.post("/api/observers", content=chunks(20_000),
+                           headers={"content-type": "application/json"})
+    assert response.status_code == 413, response.text
+    assert response.json() == {"error": "request body over 16384 bytes"}
+    response = client.post("/api/observers", content=chunks(2_000),
+                           headers={"content-type": "application/json"})
+    assert response.status_code == 422 and response.json()["error"] == "pad: unknown field"
     assert client.get("/api/observers").status_code == 405
 
 
@@ -361,6 +399,22 @@ def test_clips_by_id_with_ranges_and_cache_headers(client: TestClient, folder: P
     head = client.head(url)
     assert head.status_code == 200 and head.headers["content-length"] == str(len(data))
     assert client.get(url, headers={"if-none-match": full.headers["etag"]}).status_code == 304
+    # Range errors are JSON like every error; a unit other than bytes is ignored (RFC 7233
+    # section 3.1: the whole clip); last < first is an invalid range (416).
+    for header, status in (("bytes=abc", 400), ("bytes=5-x", 400), ("bytes=", 400),
+                           ("bytes=50-10", 416), (f"bytes={len(data)}-", 416),
+                           ("bytes=-0", 416), ("bytes=0-1,abc", 400), ("nonsense", 400)):
+        response = client.get(url, headers={"range": header})
+        assert response.status_code == status, (header, response.text)
+        assert response.headers["content-type"] == "application/json", header
+        assert set(response.json()) == {"error"} and "range" in response.json()["error"].lower()
+        if status == 416:
+            assert response.headers["content-range"] == f"bytes */{len(data)}"
+    for header in ("items=0-5", "Lines=1-2", "x-bytes=0-10"):
+        response = client.get(url, headers={"range": header})
+        assert response.status_code == 200 and response.content == data, header
+    two = client.get(url, headers={"range": "bytes=0-9, 20-29"})
+    assert two.status_code == 206 and two.headers["content-type"].startswith("multipart/")
     for bad in ("/clips/0123456789abcdef01234567", "/clips/..%2F..%2Fetc%2Fpasswd",
                 "/clips/a%2Fa.mp4", "/clips/" + str(folder / "a" / "Q1.mp4"),
                 "/clips/Q1"):

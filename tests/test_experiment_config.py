@@ -226,7 +226,8 @@ def test_every_distortion_operation_records_its_strength_and_direction(tmp_path:
 
 def test_exports_of_a_study_experiment_feed_the_analysis(study: Path, tmp_path: Path) -> None:
     """run-study -> run-experiment -> analyze-study: observers answer both sets of the
-    study's experiment through the API, the exports are analysed without a data problem."""
+    study's experiment through the API (practice and catch trials included), the exports
+    are analysed without a data problem, from the main trials alone."""
     import random
 
     from fastapi.testclient import TestClient
@@ -236,10 +237,11 @@ def test_exports_of_a_study_experiment_feed_the_analysis(study: Path, tmp_path: 
     from renderer.experiment.export import write_exports
     from renderer.experiment.store import Store
 
-    exp = load_experiment(write(tmp_path, f'from_study = "{study}"\nsets_per_observer = 2\n'))
+    exp = load_experiment(write(tmp_path, f'from_study = "{study}"\nsets_per_observer = 2\n'
+                                          f'practice_trials = 2\ncatch_trials = 2\n'))
     store = Store(tmp_path / "db.sqlite", exp)
     client = TestClient(create_app(exp, store, "a" * 32))
-    latent = ["Q1", "J1", "Q2", "coarse", "J2+Si1", "J2"]     # best first
+    latent = ["reference", "Q1", "J1", "Q2", "coarse", "J2+Si1", "J2"]     # best first
     rng = random.Random(0)
     for _ in range(4):
         token = client.post("/api/observers", json={"consent": True}).json()["token"]
@@ -267,3 +269,118 @@ def test_exports_of_a_study_experiment_feed_the_analysis(study: Path, tmp_path: 
     assert {(a["model"], a["mode"]) for a in result["agreement"]} == {("ball", "shaded"),
                                                                       ("ball", "albedo")}
     assert all(a["observers"] == 4 for a in result["agreement"])
+    import csv
+
+    with open(tmp_path / "exports" / "judgments.csv", newline="") as handle:
+        kinds = [row["kind"] for row in csv.DictReader(handle)]
+    assert kinds.count("practice") == 4 * 2 and kinds.count("catch") == 4 * 2 * 2
+    assert sum(r["judgments"] for r in result["experiment"]) == kinds.count("main")
+
+
+# --- the keys of experiments outside the lab -------------------------------------------
+
+PROTOCOL_BAD = [
+    ("practice_trials = -1", "practice_trials must be an integer from 0 to 100"),
+    ('practice_trials = "2"', "practice_trials must be an integer"),
+    ("catch_trials = true", "catch_trials must be an integer"),
+    ("catch_trials = 101", "catch_trials must be an integer from 0 to 100"),
+    ('watch = "half"', 'watch must be "full", "none" or seconds'),
+    ("watch = 0", "watch must be"),
+    ("watch = true", "watch must be"),
+    ('fullscreen = "yes"', "fullscreen must be true or false"),
+    ("min_viewport = [1280]", "min_viewport must be [width, height]"),
+    ("min_viewport = [-1, 720]", "min_viewport must be"),
+    ('min_viewport = ["wide", 720]', "min_viewport must be"),
+    ("break_every = 0", "break_every must be an integer from 1"),
+    ('capture_params = "PROLIFIC_PID"', "capture_params must be a list"),
+    ('capture_params = ["1st"]', "capture_params: '1st' must be"),
+    ('capture_params = ["age"]', "capture_params: 'age' is a column of observers.csv"),
+    ('capture_params = ["A", "A"]', "names a parameter twice"),
+    ('completion_url = "ftp://x.org/done"', "must be an http:// or https:// address"),
+    ('completion_url = "https://x.org/done?id={id}"', "the only placeholder is {code}"),
+    ('completion_url = "https://x.org/a b"', "must not contain spaces"),
+    ('completion_url = 3', "must be a string"),
+    ('one_participation_per = "PID"', "one_participation_per must be one of capture_params"),
+]
+
+
+@pytest.mark.parametrize(("line", "words"), PROTOCOL_BAD)
+def test_protocol_keys_are_checked_naming_the_line(clips: Path, line: str, words: str) -> None:
+    text = SET.format(set_extra="", stim_extra="").replace('title = "T"\n',
+                                                           f'title = "T"\n{line}\n')
+    with pytest.raises(ExperimentError) as err:
+        load_experiment(write(clips, text))
+    assert str(err.value).startswith(f"{clips / 'exp.toml'}:2: "), str(err.value)
+    assert words in str(err.value)
+
+
+def test_protocol_defaults_and_values(clips: Path) -> None:
+    base = SET.format(set_extra="", stim_extra="")
+    exp = load_experiment(write(clips, base))
+    # Watch the clips in full; no practice, catch trials or breaks; the window must hold
+    # both 320x180 clips at their size with the page's controls.
+    assert (exp.watch, exp.practice_trials, exp.catch_trials, exp.break_every) == \
+        ("full", 0, 0, None)
+    assert exp.min_viewport == (2 * 320 + 80, 180 + 240) and exp.fullscreen is False
+    assert (exp.capture_params, exp.completion_url, exp.one_participation_per) == \
+        ((), None, None)
+    text = base.replace('title = "T"\n', 'title = "T"\nwatch = 1.5\nfullscreen = true\n'
+                        'min_viewport = [1024, 600]\npractice_trials = 3\ncatch_trials = 2\n'
+                        'break_every = 20\ncapture_params = ["PROLIFIC_PID", "SESSION_ID"]\n'
+                        'one_participation_per = "PROLIFIC_PID"\n'
+                        'completion_url = "https://p.example/c?cc={code}"\n')
+    exp = load_experiment(write(clips, text))
+    assert (exp.watch, exp.fullscreen, exp.min_viewport) == (1.5, True, (1024, 600))
+    assert (exp.practice_trials, exp.catch_trials, exp.break_every) == (3, 2, 20)
+    assert exp.capture_params == ("PROLIFIC_PID", "SESSION_ID")
+    assert exp.one_participation_per == "PROLIFIC_PID"
+    assert exp.completion_url == "https://p.example/c?cc={code}"
+    (s,) = exp.sets
+    assert s.strongest() == ("J2",)          # the highest level of the set (Q1, J2)
+    assert (s.reference_clip.width, s.reference_clip.height) == (320, 180)
+
+
+def test_practice_and_catch_trials_need_a_strongest_distortion(clips: Path) -> None:
+    base = SET.format(set_extra="", stim_extra="")
+    free = base.replace('id = "Q1"', 'id = "wobbly"').replace('id = "J2"', 'id = "wavy"')
+    for key in ("practice_trials", "catch_trials"):
+        with pytest.raises(ExperimentError, match=f"{key} needs the strongest distortion .* "
+                                                  "set 'cow-shaded' has a level"):
+            load_experiment(write(clips, free.replace('title = "T"\n',
+                                                      f'title = "T"\n{key} = 1\n')))
+    named = base.replace('id = "Q1"', 'id = "reference"\ntype = "Q"\nlevel = 1')
+    load_experiment(write(clips, named))                  # fine without them
+    with pytest.raises(ExperimentError, match="stimulus of that name: rename it"):
+        load_experiment(write(clips, named.replace('title = "T"\n',
+                                                   'title = "T"\ncatch_trials = 1\n')))
+
+
+def test_clips_too_large_for_a_common_screen_give_a_warning(clips: Path) -> None:
+    wide = make_clip(clips / "wide" / "reference.mp4", 0, size="1000x200", seconds=0.2)
+    for name in ("Q1", "J2"):
+        make_clip(wide.parent / f"{name}.mp4", 20, size="1000x200", seconds=0.2)
+    text = SET.format(set_extra="", stim_extra="").replace("clips/", "wide/")
+    exp = load_experiment(write(clips, text))
+    assert exp.min_viewport == (2080, 440)
+    assert any("need a 2080x440 window" in w and "min_viewport" in w for w in exp.warnings)
+    exp = load_experiment(write(clips, text.replace('title = "T"\n',
+                                                    'title = "T"\nmin_viewport = [1200, 400]\n')))
+    assert not exp.warnings
+
+
+def test_every_clip_is_probed_as_a_playable_video(clips: Path) -> None:
+    broken = clips / "broken"
+    broken.mkdir(exist_ok=True)
+    (broken / "empty.mp4").write_bytes(b"")
+    (broken / "text.mp4").write_text("this is not a video\n" * 50)
+    whole = (clips / "clips" / "Q1.mp4").read_bytes()
+    (broken / "cut.mp4").write_bytes(whole[:len(whole) // 3])
+    for name, words in (("empty.mp4", "empty file"), ("text.mp4", "not a"),
+                        ("cut.mp4", "not a")):
+        text = SET.format(set_extra="", stim_extra="").replace("clips/J2.mp4",
+                                                               f"broken/{name}")
+        with pytest.raises(ExperimentError) as err:
+            load_experiment(write(clips, text))
+        message = str(err.value)
+        assert message.startswith(f"{clips / 'exp.toml'}:14: path of [[set.stimulus]] 'J2'")
+        assert str(broken / name) in message and words in message, message

@@ -1,13 +1,19 @@
-"""run-experiment as a real server on 127.0.0.1: 50 observers answering in parallel, and a
-SIGKILL in the middle of their sets followed by a restart that loses nothing."""
+"""run-experiment as a real server on 127.0.0.1: 50 observers answering in parallel, a
+SIGKILL in the middle of their sets followed by a restart that loses nothing, signals at
+every moment of the start-up, a port in use, chunked bodies and Host headers."""
 
 from __future__ import annotations
 
 import http.client
 import json
+import os
 import random
+import signal
+import socket
 import sqlite3
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -15,7 +21,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import pytest
-from _experiment_fixtures import LiveServer, experiment_toml, make_clip
+from _experiment_fixtures import REPO, LiveServer, experiment_toml, make_clip
 
 OBSERVERS = 50
 
@@ -77,7 +83,8 @@ class Observer:
         body = self.pending or {
             "token": self.token, "trial": self.trial["trial"], "choice": choice or self.choose(),
             "response_ms": self.rng.randint(300, 9000),
-            "replays": {"left": self.rng.randint(0, 2), "right": 0, "reference": 1}}
+            "replays": {"left": self.rng.randint(0, 2), "right": 0, "reference": 1},
+            "play_ms": self.trial["watch_ms"]}
         self.pending = body
         start = time.perf_counter()
         status, reply = self.request("POST", "/api/answer", body)
@@ -100,7 +107,8 @@ class Observer:
                 status, again = self.request("POST", "/api/answer", {
                     "token": self.token, "trial": before["trial"],
                     "choice": "left", "response_ms": 1,
-                    "replays": {"left": 0, "right": 0, "reference": 0}})
+                    "replays": {"left": 0, "right": 0, "reference": 0},
+                    "play_ms": before["watch_ms"]})
                 assert status == 200 and again == reply
                 self.repeats += 1
 
@@ -243,3 +251,118 @@ def test_sigkill_mid_set_then_restart_loses_nothing(experiment: Path, tmp_path: 
     finally:
         server.kill()
         server.stop()
+
+
+def command(experiment: Path, db: Path, *args: str) -> list[str]:
+    return [sys.executable, "-c", "import sys, cli; sys.exit(cli.main_experiment())",
+            str(experiment), "--db", str(db), *args]
+
+
+def stop_at(experiment: Path, db: Path, when: str, delay: float,
+            signum: int = signal.SIGTERM) -> tuple[int, str, bool]:
+    """Start run-experiment, send ``signum`` ``delay`` s after the start (``when`` =
+    "start") or after it announced its URL ("announce"); returns (exit status, stderr,
+    whether it had announced)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(command(experiment, db, "--port", "0"), cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    announced = False
+    try:
+        if when == "announce":
+            assert proc.stdout is not None
+            for line in proc.stdout:
+                if "observers:" in line:
+                    announced = True
+                    break
+        time.sleep(delay)      # the moment of the signal, not a wait for a result
+        proc.send_signal(signum)
+        # A hang is the failure looked for; the limit is far beyond a loaded machine's.
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, err, announced
+
+
+def test_signals_at_any_moment_of_the_start_up_stop_it(experiment: Path,
+                                                       tmp_path: Path) -> None:
+    """SIGTERM while Python starts, while the file is read, and in the milliseconds when
+    the socket is handed to uvicorn's event loop: the server always stops, at once, with
+    one line and exit 1 (or, before Python has run any of our code, by the signal)."""
+    moments = [("start", 0.002), ("start", 0.01), ("start", 0.3), ("announce", 0.0),
+               ("announce", 0.002), ("announce", 0.005), ("announce", 0.01),
+               ("announce", 0.05), ("announce", 0.5)]
+    for index, (when, delay) in enumerate(moments):
+        status, err, announced = stop_at(experiment, tmp_path / f"{index}.sqlite", when,
+                                         delay)
+        assert "Traceback" not in err and "never awaited" not in err, (when, delay, err)
+        if status == -signal.SIGTERM:
+            assert not announced and err == "", (when, delay, err)
+            continue
+        assert status == 1, (when, delay, status, err)
+        assert err.strip().splitlines()[-1] == "run-experiment: terminated (SIGTERM)", err
+    status, err, _ = stop_at(experiment, tmp_path / "int.sqlite", "announce", 0.0,
+                             signal.SIGINT)
+    assert status == 1 and err.strip().splitlines()[-1] == "run-experiment: interrupted"
+
+
+def test_a_stop_while_serving_exits_1_and_keeps_every_answer(experiment: Path,
+                                                             tmp_path: Path) -> None:
+    db = tmp_path / "db.sqlite"
+    server = LiveServer(experiment, db).start()
+    o = Observer(server.url, 5)
+    o.join()
+    o.answer()
+    o.conn.close()
+    assert server.proc is not None
+    server.proc.terminate()
+    status = server.proc.wait(120)
+    err = server.stop()
+    assert status == 1 and err.strip() == "run-experiment: terminated (SIGTERM)", err
+    assert stored(db)[1] == o.sent
+
+
+def test_a_port_in_use_creates_no_database(experiment: Path, tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        db = tmp_path / "lab.sqlite"
+        done = subprocess.run(command(experiment, db, "--port", str(port)), cwd=REPO,
+                              capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert done.stderr.strip().startswith(f"run-experiment: error: cannot listen on "
+                                          f"127.0.0.1:{port}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_chunked_bodies_and_host_names_on_the_real_server(experiment: Path,
+                                                          tmp_path: Path) -> None:
+    with LiveServer(experiment, tmp_path / "db.sqlite") as server:
+        parts = urlsplit(server.url)
+
+        def post(body_chunks: list[bytes], host: str | None = None) -> tuple[int, dict]:
+            conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=60)
+            conn.putrequest("POST", "/api/observers", skip_host=host is not None)
+            if host is not None:
+                conn.putheader("Host", host)
+            conn.putheader("Content-Type", "application/json")
+            conn.putheader("Transfer-Encoding", "chunked")
+            conn.endheaders()
+            for chunk in body_chunks:
+                conn.send(f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n")
+            conn.send(b"0\r\n\r\n")
+            response = conn.getresponse()
+            status, data = response.status, json.loads(response.read())
+            conn.close()
+            return status, data
+
+        padding = [b'{"consent": true, "x": "'] + [b"x" * 4096] * 5 + [b'"}']
+        assert post(padding) == (413, {"error": "request body over 16384 bytes"})
+        assert post([b'{"consent": ', b"true}"])[0] == 201
+        assert post([b'{"consent": true}'], host=f"localhost:{parts.port}")[0] == 201
+        status, data = post([b'{"consent": true}'], host="rebound.attacker.example")
+        assert status == 400 and "is not served here" in data["error"]
+        with sqlite3.connect(tmp_path / "db.sqlite") as conn:
+            assert conn.execute("SELECT COUNT(*) FROM observers").fetchone()[0] == 2

@@ -158,20 +158,24 @@ def probe(path: Path | str, *, count_frames: bool = False) -> VideoInfo:
 
 
 def playable(path: Path | str) -> VideoInfo:
-    """``probe`` plus the first frame decoded: a clip a player can start, with its duration.
+    """``probe`` with the packets counted and the first frame decoded: a clip a player can
+    start and play to its end, with its duration.
 
-    A file that opens but holds no decodable frame (a truncated or mislabelled file) fails
-    here rather than in an observer's browser. The duration is the header's, or, without
-    one, the packets counted at the stream's rate; a clip without either fails.
+    A file that opens but holds no decodable frame (a mislabelled file), or fewer packets
+    than its header announces (a truncated copy), fails here rather than in an observer's
+    browser. The duration is the header's, or, without one, the packets counted at the
+    stream's rate; a clip without either fails. Nothing but the first frame is decoded.
     """
     path = Path(path)
-    info = probe(path)
+    info = probe(path, count_frames=True)
+    expected = info.header_frames
+    if expected is not None and info.frames is not None and info.frames < expected - 1:
+        raise RendererError(f"{path}: not a playable video (truncated: {info.frames} of "
+                            f"the {expected} frames its header announces)")
     if info.duration is None or info.duration <= 0:
-        counted = probe(path, count_frames=True)
-        if not counted.frames or not counted.fps:
+        if not info.frames or not info.fps:
             raise RendererError(f"{path}: cannot tell the video's duration")
-        info = VideoInfo(**{**info.__dict__, "frames": counted.frames,
-                            "duration": counted.frames / counted.fps})
+        info = VideoInfo(**{**info.__dict__, "duration": info.frames / info.fps})
     with _open(path) as container:
         stream = container.streams.video[0]
         try:
