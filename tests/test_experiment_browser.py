@@ -444,8 +444,6 @@ def test_watch_practice_catch_break_parameters_and_redirect(protocol, browser, p
         pair = current(driver)
         if "reference" in pair:
             seen_catch += 1
-            if seen_catch == 1:
-                save(driver, "experiment-catch.png")
         elif not away:
             # The observer looks at another tab during this trial, then comes back.
             away = pair
@@ -459,6 +457,8 @@ def test_watch_practice_catch_break_parameters_and_redirect(protocol, browser, p
         samples += driver.execute_script("return window.samples.splice(0)")
         driver.find_element(By.ID, f"choose-{side}").click()
         in_fullscreen[-1] &= driver.execute_script(fullscreen)
+        if "reference" in pair:
+            save(driver, "experiment-catch.png")
         driver.find_element(By.ID, "next").click()
         trials += 1
         wait(driver, lambda d, pair=pair: shown(d, "done") or shown(d, "break") or

@@ -10,6 +10,7 @@
   const SECTIONS = ["loading", "welcome", "break", "trial", "done", "error"];
   const SIDES = ["left", "right"];
   const REDIRECT_AFTER_MS = 3000;   // the completion code stays readable before leaving
+  const ATTENTION_BACK_MS = 300;    // focused and visible this long ends a focus loss
 
   let about = null;            // GET api/experiment
   let token = localStorage.getItem(TOKEN_KEY);
@@ -125,8 +126,18 @@
   function attentionChanged() {
     if (!record) return;
     const now = attending();
-    if (record.attending && !now) record.focusLosses += 1;
-    record.attending = now;
+    if (record.attending && !now) {
+      record.focusLosses += 1;
+      record.attending = false;
+    } else if (!record.attending && now) {
+      // Back only if it stays so: the blur, focus and visibility events of one switch to
+      // another tab or window come in any order, with brief returns in between.
+      const current = record;
+      clearTimeout(current.regain);
+      current.regain = setTimeout(() => {
+        if (record === current && attending()) current.attending = true;
+      }, ATTENTION_BACK_MS);
+    }
   }
 
   function displayRecord() {
