@@ -70,6 +70,8 @@ def catch_slots(observer_seed: int, exp_set: ExperimentSet, count: int,
     set's first trial) drawn uniformly among the expected trials of the set plus the catch
     trials. The sorter's real count is known only at its end; a catch trial whose position
     lies beyond it comes right after the set's last trial."""
+    if count == 0:
+        return []
     draws = Draws(stream_seed(observer_seed, f"catch-slots:{exp_set.name}"))
     return sorted(draws.shuffled(range(expected + count))[:count])
 

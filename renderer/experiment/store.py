@@ -203,6 +203,7 @@ class Store:
         self._connections: list[sqlite3.Connection] = []
         self._lock = threading.Lock()
         self._write_lock = threading.Lock()
+        self._stimuli = {s.name: s.sorter_stimuli() for s in experiment.sets}
         # Expected comparisons of a set not started yet, for the progress of later sets.
         self._fresh_estimate = {s.name: make_sorter(s.sort, s.sorter_stimuli(), 0)
                                 .estimated_total() for s in experiment.sets}
@@ -404,17 +405,24 @@ class Store:
 
     def _state(self, conn: sqlite3.Connection, row: sqlite3.Row) -> ObserverState:
         observer = int(row["id"])
-        answers: list[Answer] = [tuple(r) for r in conn.execute(  # type: ignore[misc]
+        cursor = conn.cursor()
+        cursor.row_factory = None          # plain tuples: this is every answer, every time
+        answers: list[Answer] = cursor.execute(
             "SELECT set_name, kind, left, right, winner FROM judgments WHERE observer=? "
-            "ORDER BY trial", (observer,))]
+            "ORDER BY trial", (observer,)).fetchall()
         assignments = [(a[0], a[1] is not None) for a in conn.execute(
             "SELECT set_name, finished_at FROM assignments WHERE observer=? ORDER BY position",
             (observer,))]
         return self._derive(observer, int(row["seed"]), row["code"], answers, assignments)
 
     def _derive(self, observer: int, seed: int, code: str, answers: list[Answer],
-                assignments: list[tuple[str, bool]]) -> ObserverState:
-        """The observer's state from their seed, answers and assignments alone."""
+                assignments: list[tuple[str, bool]], progress: SetProgress | None = None,
+                *, estimate: bool = True) -> ObserverState:
+        """The observer's state from their seed, answers and assignments alone.
+
+        ``progress``: the current set's progress after these answers when the caller has
+        it already (it recorded the last answer), so the sorter is not replayed again;
+        ``estimate=False`` leaves out the progress bar's estimate (for a look ahead)."""
         answered = len(answers)
         current = next((name for name, finished in assignments if not finished), None)
         if current is None:
@@ -423,15 +431,16 @@ class Store:
         exp_set = self._sets.get(current)
         if exp_set is None:   # pragma: no cover - refused at start (_check_sets)
             raise RendererError(f"set {current!r} is not in the experiment")
-        main = [(left, right, winner) for name, kind, left, right, winner in answers
-                if name == current and kind == "main"]
-        catch_done = sum(1 for name, kind, *_ in answers if name == current and
-                         kind == "catch")
-        sorter = replay(exp_set.sort, exp_set.sorter_stimuli(), set_seed(seed, current), main)
-        total = self.experiment.catch_trials
-        progress = SetProgress(seed, exp_set, sorter, catch_done, total,
-                               catch_slots(seed, exp_set, total, self._fresh_estimate[current]))
-        practised = sum(1 for _, kind, *_ in answers if kind == "practice")
+        if progress is None or progress.exp_set is not exp_set:
+            main = [(a[2], a[3], a[4]) for a in answers if a[0] == current and a[1] == "main"]
+            catch_done = sum(a[0] == current and a[1] == "catch" for a in answers)
+            sorter = replay(exp_set.sort, self._stimuli[current], set_seed(seed, current),
+                            main)
+            total = self.experiment.catch_trials
+            progress = SetProgress(seed, exp_set, sorter, catch_done, total, catch_slots(
+                seed, exp_set, total, self._fresh_estimate[current]))
+        sorter = progress.sorter
+        practised = sum(a[1] == "practice" for a in answers)
         # Practice comes before anything else, never in the middle of a set (should
         # practice_trials grow between two runs).
         practising = practised < self.experiment.practice_trials and answered == practised
@@ -440,9 +449,11 @@ class Store:
         state = ObserverState(observer, code, answered, 0, exp_set, sorter, current=trial,
                               progress=progress, seed=seed, answers=answers,
                               assignments=assignments)
-        state.later = self._later_estimate({name for name, _ in assignments})
-        to_practise = self.experiment.practice_trials - practised if practising else 0
-        state.estimated_total = answered + to_practise + progress.remaining() + state.later
+        if estimate:
+            state.later = self._later_estimate({name for name, _ in assignments})
+            to_practise = self.experiment.practice_trials - practised if practising else 0
+            state.estimated_total = answered + to_practise + progress.remaining() + \
+                state.later
         every = self.experiment.break_every
         judged = answered - practised
         state.break_before = bool(every) and not practising and judged > 0 and \
@@ -453,11 +464,13 @@ class Store:
         """The trial that comes after the current one if the observer chooses ``winner``
         (to preload its clips); None when it lies in a set not assigned yet."""
         trial = state.current
-        assert trial is not None
+        assert trial is not None and state.progress is not None
         answers = [*state.answers, (trial.set.name, trial.kind, trial.left, trial.right,
                                     winner)]
+        progress = state.progress if trial.kind == "practice" else \
+            state.progress.after(trial, winner)
         return self._derive(state.observer, state.seed, state.code, answers,
-                            state.assignments).current
+                            state.assignments, progress, estimate=False).current
 
     def _later_estimate(self, had: set[str]) -> int:
         """Expected answers in the sets still to be assigned: the mean expected count of the
@@ -559,7 +572,7 @@ class Store:
                 answers = [*state.answers, (state.set.name, spec.kind, spec.left, spec.right,
                                             winner)]
                 after = self._derive(state.observer, state.seed, state.code, answers,
-                                     state.assignments)
+                                     state.assignments, state.progress)
                 after.feedback = feedback(spec, winner)
                 return after
             with self._write() as conn:
