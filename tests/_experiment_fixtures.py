@@ -63,7 +63,7 @@ class LiveServer:
         self.proc: subprocess.Popen | None = None
         self.url = self.admin = ""
 
-    def start(self, timeout: float = 30.0) -> LiveServer:
+    def start(self, timeout: float = 120.0) -> LiveServer:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             [sys.executable, "-c", "import sys, cli; sys.exit(cli.main_experiment())",

@@ -573,6 +573,26 @@ def test_cli_export_and_errors(folder: Path, tmp_path: Path, capsys) -> None:
                            f"{tmp_path / 'nope.mp4'} not found")
     assert run(str(folder / "one.toml"), "--db", str(db), "--port", "http") == 2
     assert run(str(folder / "one.toml"), "--db", str(db), "--port", "70000") == 2
+    capsys.readouterr()
+    assert run(str(folder / "one.toml"), "--db", str(tmp_path / "h.sqlite"),
+               "--allowed-hosts", "lab.example,bad name") == 2
+    assert capsys.readouterr().err.strip() == ("run-experiment: error: --allowed-hosts: "
+                                               "'bad name' is not a host name or address")
+    assert not (tmp_path / "h.sqlite").exists()
+
+
+def test_the_default_host_names() -> None:
+    from renderer.experiment.server import allowed_hosts
+
+    assert allowed_hosts("127.0.0.1") == {"127.0.0.1", "localhost", "::1"}
+    assert allowed_hosts("192.168.1.20", ["Lab.Example"]) == \
+        {"127.0.0.1", "localhost", "::1", "192.168.1.20", "lab.example"}
+    assert allowed_hosts("127.0.0.1", ["*"]) is None
+    import socket
+
+    every = allowed_hosts("0.0.0.0")
+    assert every is not None and socket.gethostname().lower() in every
+    assert {"127.0.0.1", "localhost", "::1"} <= every
 
 
 def test_clip_ids_change_with_the_file(folder: Path, tmp_path: Path) -> None:
