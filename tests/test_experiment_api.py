@@ -27,7 +27,11 @@ from renderer.experiment.store import Store
 
 ADMIN = "admin-token-for-the-tests-0123456789"
 PAGE_IDS = ("consent", "start", "video-left", "video-right", "choose-left", "choose-right",
-            "next", "see-original", "close-original", "progress", "done-code")
+            "next", "see-original", "close-original", "progress", "done-code",
+            "small-screen", "break", "break-continue", "feedback", "continue",
+            "practice-note", "fullscreen", "done-redirect")
+# The clips of the fixture last 0.5 s: an observer who watched both to the end.
+WATCHED = {"left": 500, "right": 500}
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +73,7 @@ def register(client: TestClient, **extra) -> str:
 
 def answer(client: TestClient, token: str, trial: int, choice: str = "left", **extra):
     body = {"token": token, "trial": trial, "choice": choice, "response_ms": 1234,
-            "replays": {"left": 1, "right": 0, "reference": 2}, **extra}
+            "replays": {"left": 1, "right": 0, "reference": 2}, "play_ms": WATCHED, **extra}
     return client.post("/api/answer", json=body)
 
 
@@ -118,6 +122,29 @@ def test_health_page_and_static(client: TestClient) -> None:
     assert "default-src 'self'" in headers["content-security-policy"]
 
 
+def test_only_the_allowed_host_names_are_answered(folder: Path, tmp_path: Path) -> None:
+    experiment = load_experiment(folder / "one.toml")
+    store = Store(tmp_path / "db.sqlite", experiment)
+    app = create_app(experiment, store, ADMIN, allowed_hosts={"127.0.0.1", "localhost",
+                                                               "::1", "Lab-PC.local"})
+    for base, status in (("http://127.0.0.1:8080", 200), ("http://localhost", 200),
+                         ("http://[::1]:8080", 200), ("http://lab-pc.local:80", 200),
+                         ("http://attacker.example", 400), ("http://127.0.0.2:8080", 400),
+                         ("http://localhost.attacker.example", 400)):
+        client = TestClient(app, base_url=base, raise_server_exceptions=False)
+        for path in ("/", "/api/observers"):
+            response = client.get(path) if path == "/" else \
+                client.post(path, json={"consent": True})
+            assert response.status_code in ((status,) if status == 400 else (200, 201)), \
+                (base, path, response.status_code)
+            if status == 400:
+                assert "is not served here" in response.json()["error"]
+                assert response.headers["x-frame-options"] == "DENY"
+    # A DNS-rebinding page never signed anyone up.
+    assert db_rows(tmp_path / "db.sqlite", "SELECT COUNT(*) FROM observers")[0][0] == 4
+    store.close()
+
+
 def test_instructions_markdown_escapes_raw_html(folder: Path, tmp_path: Path) -> None:
     text = (folder / "one.toml").read_text().replace(
         'instructions = "Pick the **closer** one."',
@@ -137,7 +164,8 @@ def test_new_observer_and_its_validation(client: TestClient, tmp_path: Path) -> 
                                                    "vision": "normal"})
     assert response.status_code == 201
     body = response.json()
-    assert set(body) == {"observer", "token"} and isinstance(body["observer"], int)
+    assert set(body) == {"observer", "token", "resumed"} and isinstance(body["observer"], int)
+    assert body["resumed"] is False
     assert len(body["token"]) >= 32
     assert client.post("/api/observers", json={"consent": True}).json()["observer"] == \
         body["observer"] + 1
@@ -145,6 +173,10 @@ def test_new_observer_and_its_validation(client: TestClient, tmp_path: Path) -> 
         ({}, 422, "consent: required"),
         ({"consent": False}, 422, "consent"),
         ({"consent": "yes"}, 422, "consent"),
+        ({"consent": 1}, 422, "consent"),
+        ({"consent": 1.0}, 422, "consent"),
+        ({"consent": "true"}, 422, "consent"),
+        ({"consent": None}, 422, "consent"),
         ({"consent": True, "age": "31"}, 422, "age"),
         ({"consent": True, "age": 0}, 422, "age"),
         ({"consent": True, "age": 31.5}, 422, "age"),
@@ -162,6 +194,21 @@ def test_new_observer_and_its_validation(client: TestClient, tmp_path: Path) -> 
     response = client.post("/api/observers", content=b"x" * 20000,
                            headers={"content-type": "application/json"})
     assert response.status_code == 413 and response.headers["x-frame-options"] == "DENY"
+
+    def chunks(size: int):
+        yield b'{"consent": true, "age": 31, "pad": "'
+        for _ in range(size // 1000):
+            yield b"x" * 1000
+        yield b'"}'
+
+    # Sent chunked (no Content-Length): over 16 KiB is 413 too, whatever the JSON says.
+    response = client.post("/api/observers", content=chunks(20_000),
+                           headers={"content-type": "application/json"})
+    assert response.status_code == 413, response.text
+    assert response.json() == {"error": "request body over 16384 bytes"}
+    response = client.post("/api/observers", content=chunks(2_000),
+                           headers={"content-type": "application/json"})
+    assert response.status_code == 422 and response.json()["error"] == "pad: unknown field"
     assert client.get("/api/observers").status_code == 405
 
 
@@ -172,8 +219,9 @@ def test_a_whole_set_answers_rankings_and_done(client: TestClient, folder: Path,
     token = register(client, age=40)
     trial = client.get("/api/trial", params={"token": token}).json()
     assert trial["done"] is False and trial["trial"] == 1 and trial["set"] == "a-shaded"
-    assert set(trial) == {"done", "set", "trial", "reference", "left", "right", "progress",
-                          "preload"}
+    assert set(trial) == {"done", "kind", "set", "trial", "reference", "left", "right",
+                          "watch_ms", "break", "progress", "preload"}
+    assert trial["kind"] == "main" and trial["break"] is False
     assert trial["progress"] == {"answered": 0, "estimated_total": 3}
     assert {trial["left"]["id"], trial["right"]["id"]} == {"Q2", "J2"}   # the level-4s (2)
     assert all(url.startswith("clips/") for url in
@@ -239,7 +287,7 @@ def test_repeated_answer_is_idempotent_and_others_conflict(folder: Path,
 def test_answer_validation_and_bad_tokens(client: TestClient) -> None:
     token = register(client)
     good = {"token": token, "trial": 1, "choice": "left", "response_ms": 10,
-            "replays": {"left": 0, "right": 0, "reference": 0}}
+            "replays": {"left": 0, "right": 0, "reference": 0}, "play_ms": WATCHED}
     bad = [
         ({"choice": "middle"}, "choice"),
         ({"response_ms": -1}, "response_ms"),
@@ -351,6 +399,22 @@ def test_clips_by_id_with_ranges_and_cache_headers(client: TestClient, folder: P
     head = client.head(url)
     assert head.status_code == 200 and head.headers["content-length"] == str(len(data))
     assert client.get(url, headers={"if-none-match": full.headers["etag"]}).status_code == 304
+    # Range errors are JSON like every error; a unit other than bytes is ignored (RFC 7233
+    # section 3.1: the whole clip); last < first is an invalid range (416).
+    for header, status in (("bytes=abc", 400), ("bytes=5-x", 400), ("bytes=", 400),
+                           ("bytes=50-10", 416), (f"bytes={len(data)}-", 416),
+                           ("bytes=-0", 416), ("bytes=0-1,abc", 400), ("nonsense", 400)):
+        response = client.get(url, headers={"range": header})
+        assert response.status_code == status, (header, response.text)
+        assert response.headers["content-type"] == "application/json", header
+        assert set(response.json()) == {"error"} and "range" in response.json()["error"].lower()
+        if status == 416:
+            assert response.headers["content-range"] == f"bytes */{len(data)}"
+    for header in ("items=0-5", "Lines=1-2", "x-bytes=0-10"):
+        response = client.get(url, headers={"range": header})
+        assert response.status_code == 200 and response.content == data, header
+    two = client.get(url, headers={"range": "bytes=0-9, 20-29"})
+    assert two.status_code == 206 and two.headers["content-type"].startswith("multipart/")
     for bad in ("/clips/0123456789abcdef01234567", "/clips/..%2F..%2Fetc%2Fpasswd",
                 "/clips/a%2Fa.mp4", "/clips/" + str(folder / "a" / "Q1.mp4"),
                 "/clips/Q1"):
@@ -406,7 +470,10 @@ def test_exports_feed_the_analysis(folder: Path, tmp_path: Path) -> None:
 
     judgments, header = read("judgments.csv")
     assert header == ("observer,set,model,mode,trial,left,right,choice,winner,response_ms,"
-                      "replays_left,replays_right,replays_reference,answered_at")
+                      "replays_left,replays_right,replays_reference,answered_at,"
+                      "kind,catch_correct,play_ms_left,play_ms_right,fullscreen,"
+                      "focus_losses,displayed_w,displayed_h,"
+                      "displayed_device_w,displayed_device_h,downscaled,break_ms")
     assert [int(j["trial"]) for j in judgments if j["observer"] == "1"] == \
         list(range(1, 1 + sum(j["observer"] == "1" for j in judgments)))
     for j in judgments:
@@ -416,6 +483,9 @@ def test_exports_feed_the_analysis(folder: Path, tmp_path: Path) -> None:
         assert j["answered_at"].endswith("Z") and "T" in j["answered_at"]
         assert (j["model"], j["mode"]) == {"a-shaded": ("a", "shaded"),
                                            "b-albedo": ("b", "albedo")}[j["set"]]
+        assert (j["kind"], j["catch_correct"]) == ("main", "")
+        assert (j["play_ms_left"], j["play_ms_right"]) == ("500", "500")
+        assert j["displayed_w"] == j["fullscreen"] == j["downscaled"] == j["break_ms"] == ""
     rankings, header = read("rankings.csv")
     assert header == "observer,set,model,mode,stimulus,rank,type,level"
     by_set = {}
@@ -503,6 +573,26 @@ def test_cli_export_and_errors(folder: Path, tmp_path: Path, capsys) -> None:
                            f"{tmp_path / 'nope.mp4'} not found")
     assert run(str(folder / "one.toml"), "--db", str(db), "--port", "http") == 2
     assert run(str(folder / "one.toml"), "--db", str(db), "--port", "70000") == 2
+    capsys.readouterr()
+    assert run(str(folder / "one.toml"), "--db", str(tmp_path / "h.sqlite"),
+               "--allowed-hosts", "lab.example,bad name") == 2
+    assert capsys.readouterr().err.strip() == ("run-experiment: error: --allowed-hosts: "
+                                               "'bad name' is not a host name or address")
+    assert not (tmp_path / "h.sqlite").exists()
+
+
+def test_the_default_host_names() -> None:
+    from renderer.experiment.server import allowed_hosts
+
+    assert allowed_hosts("127.0.0.1") == {"127.0.0.1", "localhost", "::1"}
+    assert allowed_hosts("192.168.1.20", ["Lab.Example"]) == \
+        {"127.0.0.1", "localhost", "::1", "192.168.1.20", "lab.example"}
+    assert allowed_hosts("127.0.0.1", ["*"]) is None
+    import socket
+
+    every = allowed_hosts("0.0.0.0")
+    assert every is not None and socket.gethostname().lower() in every
+    assert {"127.0.0.1", "localhost", "::1"} <= every
 
 
 def test_clip_ids_change_with_the_file(folder: Path, tmp_path: Path) -> None:

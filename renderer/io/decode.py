@@ -162,6 +162,36 @@ def probe(path: Path | str, *, count_frames: bool = False) -> VideoInfo:
                          duration, _MATRICES.get(int(ctx.colorspace), "ITU601"), full)
 
 
+def playable(path: Path | str) -> VideoInfo:
+    """``probe`` with the packets counted and the first frame decoded: a clip a player can
+    start and play to its end, with its duration.
+
+    A file that opens but holds no decodable frame (a mislabelled file), or fewer packets
+    than its header announces (a truncated copy), fails here rather than in an observer's
+    browser. The duration is the header's, or, without one, the packets counted at the
+    stream's rate; a clip without either fails. Nothing but the first frame is decoded.
+    """
+    path = Path(path)
+    info = probe(path, count_frames=True)
+    expected = info.header_frames
+    if expected is not None and info.frames is not None and info.frames < expected - 1:
+        raise RendererError(f"{path}: not a playable video (truncated: {info.frames} of "
+                            f"the {expected} frames its header announces)")
+    if info.duration is None or info.duration <= 0:
+        if not info.frames or not info.fps:
+            raise RendererError(f"{path}: cannot tell the video's duration")
+        info = VideoInfo(**{**info.__dict__, "duration": info.frames / info.fps})
+    with _open(path) as container:
+        stream = container.streams.video[0]
+        try:
+            frame = next(container.decode(stream), None)
+        except av.FFmpegError as exc:
+            raise RendererError(f"{path}: not a playable video ({_reason(exc)})") from None
+    if frame is None:
+        raise RendererError(f"{path}: not a playable video (no frame decodes)")
+    return info
+
+
 def iter_frames(path: Path | str, kind: str = "y", *, info: VideoInfo | None = None,
                 threads: int | None = None,
                 encode_as: VideoInfo | None = None) -> Iterator[np.ndarray]:
